@@ -1,0 +1,22 @@
+"""The ``daq`` command: acquisition, recording and protocol runs.
+
+This package is a composition root: its modules alone may wire ``daq``, ``protocols`` and
+``analysis`` together. Each module registers its commands on the one typer app.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from daq.cli import decode, devices, live, run, session
+
+app = typer.Typer(
+    name="daq",
+    help="Acquire, record and replay WT9011G4K sensor data; run experiment protocols.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+for _module in (devices, decode, session, run, live):
+    _module.register(app)
