@@ -22,7 +22,7 @@ test: lint
 	$(BIN)/pytest -q $(PYTEST_ARGS)
 
 demo: install
-	$(BIN)/python -m analysis.demo
+	$(BIN)/analyze demo --out out/demo
 
 bench: install
 	$(BIN)/pytest -q -s tests/benchmarks -o addopts="" -p no:cacheprovider

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import typer
 
+import sys
+
 from analysis.cli import model, session
 
 app = typer.Typer(
@@ -21,3 +23,15 @@ app = typer.Typer(
 
 for _module in (model, session):
     _module.register(app)
+
+
+#: Sub-command names; any other first argument is taken as a session file.
+_COMMANDS = {"model", "group", "session", "demo", "--help", "-h"}
+
+
+def main() -> None:
+    """Entry point: ``analyze SESSION.mcap`` means ``analyze session SESSION.mcap``."""
+    argv = sys.argv[1:]
+    if argv and argv[0] not in _COMMANDS and not argv[0].startswith("-"):
+        argv = ["session", *argv]
+    app(args=argv, prog_name="analyze")

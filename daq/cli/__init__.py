@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from daq.cli import decode, devices, live, run, session
+from daq.cli import decode, devices, live, run, session, simdevice
 
 app = typer.Typer(
     name="daq",
@@ -18,5 +18,5 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for _module in (devices, decode, session, run, live):
+for _module in (devices, simdevice, decode, session, run, live):
     _module.register(app)

@@ -1,0 +1,9 @@
+"""`daq` commands: sim-device (to be filled in)."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add this module's commands to ``app``."""
