@@ -1,0 +1,5 @@
+"""`python -m daq`."""
+
+from daq.cli import app
+
+app()
