@@ -1,9 +1,271 @@
-"""`analyze` commands: model (to be filled in)."""
+"""`analyze model` commands: the 4-DOF human-chair model's posture table, curves, design studies.
+
+Every command takes model parameters from ``--params FILE.toml`` (keys as in
+``analysis.model.ModelParams``, top level or under ``[model]``) and ``--set NAME=VALUE``
+(applied after the file).
+"""
 
 from __future__ import annotations
 
+import json
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import numpy as np
+import pandas as pd
 import typer
+from rich.console import Console
+from rich.table import Table
+
+from analysis import model as m
+
+_SET = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a model parameter, e.g. --set k12=130000 (repeatable)."),
+]
+_PARAMS = Annotated[
+    Path | None, typer.Option("--params", help="TOML file of model parameter values.")
+]
+
+
+class TextFormat(StrEnum):
+    text = "text"
+    json = "json"
+    csv = "csv"
+
+
+class TextJson(StrEnum):
+    text = "text"
+    json = "json"
+
+
+class ObjectiveName(StrEnum):
+    peak = "peak"
+    area = "area"
+
+
+def _fail(message: str) -> NoReturn:
+    typer.echo(f"Error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def _parameters(params_file: Path | None, sets: list[str] | None) -> m.ModelParams:
+    try:
+        base = m.load_params(params_file) if params_file else m.nominal_parameters()
+        return base.replace(**m.parse_assignments(sets or []))
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def _posture(name: str) -> str:
+    if name not in m.POSTURES:
+        _fail(f"unknown posture {name!r}; expected one of {', '.join(m.POSTURES)}")
+    return name
+
+
+def _rich_table(title: str, df: pd.DataFrame, formats: dict[str, str]) -> None:
+    table = Table(title=title)
+    for col in df.columns:
+        table.add_column(col, justify="left" if pd.api.types.is_string_dtype(df[col]) else "right")
+    for row in df.itertuples(index=False):
+        cells = [
+            format(v, formats[c]) if c in formats and not isinstance(v, str) else str(v)
+            for c, v in zip(df.columns, row, strict=True)
+        ]
+        table.add_row(*cells)
+    Console(width=120).print(table)
+
+
+model_app = typer.Typer(
+    help="The 4-DOF human-chair model: posture table, STHT curves, backrest design, fitting.",
+    no_args_is_help=True,
+)
+
+
+@model_app.command("table")
+def table_cmd(
+    fmt: Annotated[TextFormat, typer.Option("--format", help="Output format.")] = TextFormat.text,
+    params_file: _PARAMS = None,
+    sets: _SET = None,
+) -> None:
+    """Peak STHT, resonance and peak reduction vs a0 for every posture (1-20 Hz)."""
+    result = m.posture_table(_parameters(params_file, sets))
+    if fmt is TextFormat.json:
+        typer.echo(json.dumps(result.to_records(), indent=2))
+    elif fmt is TextFormat.csv:
+        typer.echo(result.to_pandas().to_csv(index=False, float_format="%.6g"), nl=False)
+    else:
+        _rich_table(
+            "Model STHT by posture (1-20 Hz)",
+            result.to_pandas(),
+            {"peak": ".4f", "resonance_hz": ".3f", "reduction_pct": ".2f"},
+        )
+
+
+@model_app.command("curves")
+def curves_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/model"),
+    params_file: _PARAMS = None,
+    sets: _SET = None,
+) -> None:
+    """STHT curves 1-20 Hz of every posture as CSV, with a curves figure and a peaks figure."""
+    from analysis.model import figures
+
+    p = _parameters(params_file, sets)
+    out.mkdir(parents=True, exist_ok=True)
+    curves = m.curves_table(p)
+    curves.to_csv(out / "stht_curves.csv", index=False, float_format="%.8g")
+    table = m.posture_table(p)
+    table.to_pandas().to_csv(out / "posture_table.csv", index=False, float_format="%.8g")
+    figures.save_figure(figures.plot_stht_curves(curves), out / "stht_curves.png")
+    figures.save_figure(figures.plot_posture_peaks(table), out / "posture_peaks.png")
+    for name in ("stht_curves.csv", "posture_table.csv", "stht_curves.png", "posture_peaks.png"):
+        typer.echo(str(out / name))
+
+
+@model_app.command("sweep")
+def sweep_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/model"),
+    n_k: Annotated[int, typer.Option("--n-k", min=2, help="Stiffness grid points.")] = 60,
+    n_c: Annotated[int, typer.Option("--n-c", min=2, help="Damping grid points.")] = 60,
+    params_file: _PARAMS = None,
+    sets: _SET = None,
+) -> None:
+    """Full-contact (a7) sweep of contact stiffness and damping: surfaces as CSV and figures."""
+    from analysis.model import figures
+
+    p = _parameters(params_file, sets)
+    out.mkdir(parents=True, exist_ok=True)
+    result = m.sweep(p, n_k=n_k, n_c=n_c)
+    optima = [m.optimize("peak", p), m.optimize("area", p)]
+    result.to_pandas().to_csv(out / "sweep.csv", index=False, float_format="%.8g")
+    written = [out / "sweep.csv"]
+    for surface in ("peak", "resonance_hz", "area"):
+        path = out / f"sweep_{surface}.png"
+        figures.save_figure(figures.plot_sweep(result, surface, optima=optima), path)
+        written.append(path)
+    for path in written:
+        typer.echo(str(path))
+
+
+@model_app.command("optimize")
+def optimize_cmd(
+    objective: Annotated[
+        ObjectiveName, typer.Option("--objective", help="peak: periodic; area: non-periodic.")
+    ] = ObjectiveName.peak,
+    fmt: Annotated[TextJson, typer.Option("--format", help="Output format.")] = TextJson.text,
+    params_file: _PARAMS = None,
+    sets: _SET = None,
+) -> None:
+    """Backrest (K, C) in the box of model.md minimising peak STHT or the area under it."""
+    result = m.optimize(objective.value, _parameters(params_file, sets))
+    if fmt is TextJson.json:
+        typer.echo(json.dumps(result.to_dict(), indent=2))
+        return
+    where = "on the boundary of the box" if result.on_boundary else "inside the box"
+    typer.echo(
+        f"objective {result.objective}: K = {result.stiffness_n_per_m:.0f} N/m, "
+        f"C = {result.damping_ns_per_m:.0f} N·s/m ({where})\n"
+        f"peak STHT {result.peak:.4f} at {result.resonance_hz:.3f} Hz, "
+        f"area {result.area:.4f} Hz"
+    )
+
+
+def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    try:
+        df = pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        _fail(f"cannot read curve {path}: {exc}")
+    f_col = next((c for c in ("frequency_hz", "freq_hz", "f_hz") if c in df.columns), None)
+    m_col = next((c for c in ("magnitude", "stht", "transmissibility") if c in df.columns), None)
+    if f_col is None or m_col is None:
+        _fail(f"{path}: need columns frequency_hz and magnitude (found {', '.join(df.columns)})")
+    try:
+        f = df[f_col].to_numpy(dtype=float)
+        mag = df[m_col].to_numpy(dtype=float)
+        phase = None
+        if "phase_rad" in df.columns:
+            phase = df["phase_rad"].to_numpy(dtype=float)
+        elif "phase_deg" in df.columns:
+            phase = np.deg2rad(df["phase_deg"].to_numpy(dtype=float))
+    except ValueError:
+        _fail(f"{path}: non-numeric values in the curve")
+    return f, mag, phase
+
+
+def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
+    out: dict[str, tuple[float, float]] = {}
+    for item in items:
+        name, _, rng = item.partition("=")
+        lo, sep, hi = rng.partition(":")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = (float(lo), float(hi))
+        except ValueError:
+            _fail(f"expected --bound NAME=LOW:HIGH, got {item!r}")
+    return out
+
+
+@model_app.command("fit")
+def fit_cmd(
+    curve: Annotated[
+        Path, typer.Argument(help="CSV: frequency_hz, magnitude[, phase_rad|phase_deg].")
+    ],
+    params: Annotated[
+        str | None,
+        typer.Option(
+            "--params",
+            help="Parameters to fit, comma separated (default k40,c40,k24,c24); "
+            "or a TOML file of starting values.",
+        ),
+    ] = None,
+    fit_names: Annotated[
+        str | None, typer.Option("--fit", help="Parameters to fit, comma separated.")
+    ] = None,
+    bound: Annotated[
+        list[str] | None, typer.Option("--bound", help="NAME=LOW:HIGH bounds (repeatable).")
+    ] = None,
+    posture: Annotated[str, typer.Option("--posture", help="Posture of the curve.")] = "a0",
+    no_phase: Annotated[bool, typer.Option("--no-phase", help="Fit magnitude only.")] = False,
+    fmt: Annotated[TextJson, typer.Option("--format", help="Output format.")] = TextJson.text,
+    sets: _SET = None,
+) -> None:
+    """Fit model parameters to a measured STHT curve; report values, standard errors, residual."""
+    # The issue writes `fit CURVE.csv --params ...` for the parameters to fit, while every
+    # other command uses --params for a TOML file: accept both, told apart by the .toml suffix.
+    params_file = Path(params) if params and params.endswith(".toml") else None
+    names_text = fit_names or (params if params and params_file is None else None)
+    names = (
+        [n.strip() for n in names_text.split(",") if n.strip()]
+        if names_text
+        else list(m.DEFAULT_FIT_PARAMS)
+    )
+    start = _parameters(params_file, sets)
+    f, mag, phase = _read_curve(curve)
+    try:
+        result = m.fit(
+            f, mag, None if no_phase else phase, names, _parse_bounds(bound or []),
+            posture=_posture(posture), initial=start,
+        )  # fmt: skip
+    except ValueError as exc:
+        _fail(str(exc))
+    if fmt is TextJson.json:
+        typer.echo(json.dumps(result.to_dict(), indent=2))
+        return
+    _rich_table(
+        f"Fit of {curve.name} (posture {result.posture}, {result.n_points} points, "
+        f"{'magnitude and phase' if result.used_phase else 'magnitude'})",
+        result.to_pandas(),
+        {"value": ".6g", "stderr": ".3g", "initial": ".6g", "lower": ".4g", "upper": ".4g"},
+    )
+    typer.echo(
+        f"residual rms {result.residual_rms:.4g}, R² {result.r_squared:.4f}, "
+        f"{'converged' if result.success else 'NOT converged'}: {result.message}"
+    )
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add the ``model`` sub-app to ``app``."""
+    app.add_typer(model_app, name="model")
