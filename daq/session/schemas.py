@@ -1,0 +1,209 @@
+"""Encodings of the session file's messages: topics, binary sample batches, json schemas.
+
+The layout is described for people in ``docs/session-format.md``; this module is its single
+source of truth in code. The writer and the reader both import it, so they cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daq.stream import SAMPLE_UNITS, Event, Health
+
+#: Identifies our files: the MCAP header's ``library`` field starts with this.
+LIBRARY_PREFIX = "wbv-lab-daq-session"
+FORMAT_VERSION = 1
+PROFILE = ""
+
+RAW_PREFIX = "/raw/"
+SAMPLES_PREFIX = "/samples/"
+PREVIEW_PREFIX = "/preview/"
+EVENTS_TOPIC = "/events"
+HEALTH_TOPIC = "/health"
+
+#: Message encodings of our two custom binary channels (no schema record: self-described).
+RAW_ENCODING = "wbv.raw-bytes"
+SAMPLES_ENCODING = "wbv.sample-batch.v1"
+
+PREVIEW_RATE_HZ = 50.0
+
+# Sample batch header: magic, first_index, n, number of columns, length of the names field.
+_SB_MAGIC = b"WSB1"
+_SB_HEAD = struct.Struct("<4sqIHH")
+
+
+def encode_samples(first_index: int, t_ns: NDArray[np.int64], columns: dict[str, Any]) -> bytes:
+    """Encode one sample batch: header, then int64 ``t_ns`` and one float32 block per column.
+
+    The names field is padded so the arrays start 8-byte aligned.
+    """
+    names = ",".join(columns).encode("ascii")
+    pad = (-(_SB_HEAD.size + len(names))) % 8
+    n = int(t_ns.shape[0])
+    head = _SB_HEAD.pack(_SB_MAGIC, int(first_index), n, len(columns), len(names) + pad)
+    parts = [head, names, b"\0" * pad, np.ascontiguousarray(t_ns, dtype="<i8").tobytes()]
+    if columns:
+        block = np.empty((len(columns), n), dtype="<f4")
+        for i, arr in enumerate(columns.values()):
+            block[i] = arr
+        parts.append(block.tobytes())
+    return b"".join(parts)
+
+
+def samples_header(
+    buf: bytes | memoryview, offset: int = 0
+) -> tuple[int, int, tuple[str, ...], int]:
+    """Parse a sample batch header: (first_index, n, column names, offset of the t_ns array)."""
+    magic, first_index, n, _ncols, names_len = _SB_HEAD.unpack_from(buf, offset)
+    if magic != _SB_MAGIC:
+        raise ValueError("not a sample batch message")
+    start = offset + _SB_HEAD.size
+    raw_names = bytes(buf[start : start + names_len]).rstrip(b"\0").decode("ascii")
+    names = tuple(raw_names.split(",")) if raw_names else ()
+    return int(first_index), int(n), names, start + names_len
+
+
+def decode_samples(
+    buf: bytes | memoryview, offset: int = 0
+) -> tuple[int, NDArray[np.int64], tuple[str, ...], NDArray[np.float32]]:
+    """Decode a sample batch without copying: (first_index, t_ns, names, (ncols, n) float32)."""
+    first_index, n, names, data = samples_header(buf, offset)
+    t_ns = np.frombuffer(buf, dtype="<i8", count=n, offset=data)
+    block = np.frombuffer(buf, dtype="<f4", count=n * len(names), offset=data + 8 * n)
+    return first_index, t_ns, names, block.reshape(len(names), n)
+
+
+def _timestamp(t_ns: int) -> dict[str, int]:
+    # Foxglove reads {sec, nsec} objects named "timestamp" as the message time.
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def encode_event(event: Event) -> bytes:
+    """Event as json (with a Foxglove ``timestamp``)."""
+    d = asdict(event)
+    d["timestamp"] = _timestamp(event.t_ns)
+    return json.dumps(d, separators=(",", ":"), default=str).encode()
+
+
+def decode_event(data: bytes | memoryview) -> Event:
+    """Inverse of :func:`encode_event`."""
+    d = json.loads(bytes(data))
+    d.pop("timestamp", None)
+    return Event(**d)
+
+
+def encode_health(health: Health) -> bytes:
+    """Health as json (with a Foxglove ``timestamp``)."""
+    d = asdict(health)
+    d["timestamp"] = _timestamp(health.t_ns)
+    return json.dumps(d, separators=(",", ":")).encode()
+
+
+def decode_health(data: bytes | memoryview) -> Health:
+    """Inverse of :func:`encode_health`."""
+    d = json.loads(bytes(data))
+    d.pop("timestamp", None)
+    return Health(**d)
+
+
+def encode_preview(t_ns: int, names: list[str], values: list[float]) -> bytes:
+    """One preview sample as json: ``timestamp``, ``t_ns`` and one number per column.
+
+    Formatted by hand: this runs ~200 times per second of session and json.dumps is slow.
+    """
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    fields = "".join(
+        f',"{k}":{v:.6g}' if math.isfinite(v) else f',"{k}":null'
+        for k, v in zip(names, values, strict=True)
+    )
+    return f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"t_ns":{t_ns}{fields}}}'.encode()
+
+
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+}
+_OPT_STR = {"type": ["string", "null"]}
+
+EVENT_SCHEMA: dict[str, Any] = {
+    "title": "wbv.Event",
+    "description": "A session event; times are session-clock integer ns.",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "t_ns": {"type": "integer"},
+        "kind": {"type": "string"},
+        "trial_id": _OPT_STR,
+        "posture": _OPT_STR,
+        "frequency_hz": {"type": ["number", "null"]},
+        "repeat": {"type": ["integer", "null"]},
+        "outcome": _OPT_STR,
+        "message": {"type": "string"},
+        "extra": {"type": "object"},
+    },
+}
+
+HEALTH_SCHEMA: dict[str, Any] = {
+    "title": "wbv.Health",
+    "description": "Sensor health over the last ~1 s; counters are totals since start.",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "placement": {"type": "string"},
+        "t_ns": {"type": "integer"},
+        "configured_hz": {"type": "number"},
+        "delivered_hz": {"type": "number"},
+        "frames": {"type": "integer"},
+        "checksum_errors": {"type": "integer"},
+        "skipped_bytes": {"type": "integer"},
+        "suspected_drops": {"type": "integer"},
+        "connected": {"type": "boolean"},
+        "battery_v": {"type": ["number", "null"]},
+        "message": {"type": "string"},
+    },
+}
+
+PREVIEW_SCHEMA: dict[str, Any] = {
+    "title": "wbv.PreviewSample",
+    "description": f"One decimated sample (~{PREVIEW_RATE_HZ:g} Hz). Units: {SAMPLE_UNITS}.",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "t_ns": {"type": "integer"},
+        **{name: {"type": "number"} for name in SAMPLE_UNITS},
+    },
+}
+
+#: Schema name -> jsonschema of the json channels.
+JSON_SCHEMAS: dict[str, dict[str, Any]] = {
+    "wbv.Event": EVENT_SCHEMA,
+    "wbv.Health": HEALTH_SCHEMA,
+    "wbv.PreviewSample": PREVIEW_SCHEMA,
+}
+
+
+def channel_spec(topic: str) -> tuple[str, str | None, dict[str, str]]:
+    """(message encoding, json schema name or None, channel metadata) of a topic."""
+    units = json.dumps(SAMPLE_UNITS)
+    if topic.startswith(RAW_PREFIX):
+        meta = {"placement": topic[len(RAW_PREFIX) :], "log_time": "host receive time, ns"}
+        return RAW_ENCODING, None, meta
+    if topic.startswith(SAMPLES_PREFIX):
+        meta = {"placement": topic[len(SAMPLES_PREFIX) :], "units": units,
+                "log_time": "time of the first sample, ns"}
+        return SAMPLES_ENCODING, None, meta
+    if topic.startswith(PREVIEW_PREFIX):
+        return "json", "wbv.PreviewSample", {"placement": topic[len(PREVIEW_PREFIX) :],
+                                             "units": units}
+    if topic == EVENTS_TOPIC:
+        return "json", "wbv.Event", {}
+    if topic == HEALTH_TOPIC:
+        return "json", "wbv.Health", {}
+    raise ValueError(f"unknown session topic {topic!r}")

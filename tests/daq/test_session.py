@@ -1,0 +1,263 @@
+"""Session file: round trips through real MCAP files, cut files, bad files, trials."""
+
+from __future__ import annotations
+
+import random
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.writer import Writer
+
+from daq.session import SessionFileError, SessionWriter, build_trials, open_session
+from daq.session.recover import recover
+from daq.stream import PLACEMENTS, Event, Health, RawChunk, SampleBatch, StreamItem
+
+RATE_HZ = 1600.0
+DT_NS = 625_000  # 1 / 1600 Hz
+BATCH = 32  # 20 ms
+
+
+def make_stream(seconds: float, *, seed: int = 0, t0_ns: int = 0) -> list[StreamItem]:
+    """A deterministic 4-sensor stream: raw, batches of ax/ay/az, a health per second."""
+    rng = np.random.default_rng(seed)
+    items: list[StreamItem] = []
+    n_batches = round(seconds * RATE_HZ / BATCH)
+    for b in range(n_batches):
+        first = b * BATCH
+        t = t0_ns + np.arange(first, first + BATCH, dtype=np.int64) * DT_NS
+        for p in PLACEMENTS:
+            raw = rng.integers(0, 256, 11 * BATCH, dtype=np.uint8).tobytes()
+            items.append(RawChunk(p, int(t[-1]) + 1000, raw))
+            cols = {c: rng.standard_normal(BATCH).astype(np.float32) for c in ("ax", "ay", "az")}
+            items.append(SampleBatch(p, first, t, cols))
+        if (b + 1) % 50 == 0:
+            for i, p in enumerate(PLACEMENTS):
+                items.append(Health(p, int(t[-1]), RATE_HZ, 1599.5, first + BATCH, i, 2 * i, 0,
+                                    True, 3.9 if i == 0 else None, "ok" if i else ""))
+    return items
+
+
+def trial_events(tid: str, t0: int, *, outcome: str | None = "completed", message: str = "",
+                 extra: dict[str, object] | None = None) -> list[Event]:
+    """prompt, settle, hold_start, hold_end (+ trial_end unless outcome is None), 1 s apart."""
+    common = {"trial_id": tid, "posture": "a1", "frequency_hz": 2.5, "repeat": 1}
+    kinds = ["prompt", "settle", "hold_start", "hold_end"]
+    evs = [Event(t0 + i * 10**9, k, extra=dict(extra or {}), **common)  # type: ignore[arg-type]
+           for i, k in enumerate(kinds)]
+    if outcome is not None:
+        evs.append(Event(t0 + 4 * 10**9, "trial_end", outcome=outcome, message=message,
+                         **common))  # type: ignore[arg-type]
+    return evs
+
+
+def write(path: Path, items: list[StreamItem], **kw: object) -> None:
+    with SessionWriter(path, **kw) as w:  # type: ignore[arg-type]
+        w.add_metadata("session", {"id": "S01", "operator": "op"})
+        w.add_metadata("subject", {"id": "P07", "mass_kg": 71.5})
+        w.add_attachment("protocol.toml", "application/toml", b"name = 'demo'\n")
+        for item in items:
+            w(item)
+
+
+def by_type(items: list[StreamItem], cls: type) -> list[StreamItem]:
+    return [i for i in items if isinstance(i, cls)]
+
+
+def test_round_trip_every_item_type(tmp_path: Path) -> None:
+    events = trial_events("a1-2.5-r1", 10**8)
+    items = [*make_stream(3.0), *events]
+    path = tmp_path / "s.mcap"
+    write(path, items)
+    s = open_session(path)
+    assert not s.truncated
+    assert s.metadata["subject"] == {"id": "P07", "mass_kg": "71.5"}
+    assert s.attachments["protocol.toml"] == b"name = 'demo'\n"
+    assert s.placements == list(PLACEMENTS)
+    assert s.events == events
+    assert s.health == by_type(items, Health)
+    for p in PLACEMENTS:
+        batches = [b for b in by_type(items, SampleBatch) if b.placement == p]  # type: ignore[union-attr]
+        table = s.samples(p)
+        np.testing.assert_array_equal(table.t_ns, np.concatenate([b.t_ns for b in batches]))  # type: ignore[union-attr]
+        for c in ("ax", "ay", "az"):
+            want = np.concatenate([b.columns[c] for b in batches])  # type: ignore[union-attr]
+            np.testing.assert_array_equal(table.columns[c], want)
+        assert table.columns["ax"].dtype == np.float32
+        np.testing.assert_array_equal(table.index, np.arange(len(table)))
+        assert list(s.raw(p)) == [r for r in by_type(items, RawChunk) if r.placement == p]  # type: ignore[union-attr]
+        assert s.sensor_stats[p].lost_samples == 0
+    df = s.samples("seat").to_pandas()
+    assert list(df.columns) == ["t_ns", "index", "ax", "ay", "az"]
+
+
+def test_file_is_a_standard_mcap_with_foxglove_json_channels(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    write(path, [*make_stream(2.0), *trial_events("t1", 0)])
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic: c.message_encoding for c in summary.channels.values()}
+        assert topics["/events"] == "json"
+        assert topics["/health"] == "json"
+        assert topics["/preview/seat"] == "json"
+        assert {summary.schemas[c.schema_id].encoding for c in summary.channels.values()
+                if c.message_encoding == "json"} == {"jsonschema"}
+        times = [m.log_time for _s, c, m in reader.iter_messages(topics=["/preview/seat"])]
+    rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+    assert 45 <= rate <= 105
+
+
+def test_fast_message_path_gives_identical_bytes_to_mcap_add_message(tmp_path: Path) -> None:
+    # Pins the writer's shortcut around mcap.Writer.add_message to mcap's own behaviour.
+    items = [*make_stream(2.5), *trial_events("t1", 0)]
+    files = []
+    for fast in (True, False):
+        path = tmp_path / f"f{fast}.mcap"
+        w = SessionWriter(path)
+        assert w._fast
+        w._fast = fast
+        for item in items:
+            w(item)
+        w.close()
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
+
+
+def test_chunk_reaches_disk_every_second_of_session_time(tmp_path: Path) -> None:
+    # mcap only writes a chunk when it closes; the writer must force one out each second.
+    path = tmp_path / "live.mcap"
+    w = SessionWriter(path)
+    readable_s = []
+    for item in make_stream(5.0):
+        w(item)
+        if not isinstance(item, SampleBatch) or item.first_index % 96:
+            continue
+        if item.placement == "plate":
+            got = open_session(path).samples("seat")
+            sent_s = (int(item.t_ns[-1]) + DT_NS) / 1e9
+            readable_s.append(sent_s - len(got) / RATE_HZ)
+    w.close()
+    assert max(readable_s) <= 1.05  # never more than ~1 s (+ one batch) not yet on disk
+    assert min(readable_s) < 0.1  # and a chunk did close just now at some point
+
+
+def _reference_count(path: Path, topic: str) -> int:
+    """Messages on ``topic`` that mcap's own NonSeekingReader reads from a cut file."""
+    n = 0
+    with open(path, "rb") as f:
+        try:
+            for _s, _c, _m in NonSeekingReader(f).iter_messages(topics=[topic],
+                                                                   log_time_order=False):
+                n += 1
+        except (McapError, EOFError, ValueError, struct.error):
+            pass
+    return n
+
+
+def test_file_cut_anywhere_reads_up_to_last_complete_chunk(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    items = [*make_stream(6.0), *trial_events("t1", 0)]
+    write(full, items)
+    data = full.read_bytes()
+    complete = open_session(full).samples("forehead")
+    rng = random.Random(4)
+    cuts = sorted(rng.randrange(200, len(data) - 1) for _ in range(25))
+    cuts += [len(data) - 1, len(data) - 9]
+    seen_partial = False
+    for cut in cuts:
+        part = tmp_path / "cut.mcap"
+        part.write_bytes(data[:cut])
+        s = open_session(part)
+        assert s.truncated, cut
+        table = s.samples("forehead")
+        np.testing.assert_array_equal(table.t_ns, complete.t_ns[: len(table)])
+        assert len(table) // BATCH == _reference_count(part, "/samples/forehead"), cut
+        assert s.metadata["subject"]["id"] == "P07"
+        seen_partial |= 0 < len(table) < len(complete)
+    assert seen_partial
+
+
+def test_recover_rewrites_a_cut_file_as_a_complete_one(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    write(full, [*make_stream(4.0), *trial_events("t1", 0)])
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    damaged = open_session(cut)
+    fixed = tmp_path / "fixed.mcap"
+    result = recover(cut, fixed)
+    assert result.was_truncated
+    s = open_session(fixed)
+    assert not s.truncated
+    with open(fixed, "rb") as f:
+        assert make_reader(f).get_summary() is not None  # mcap's seeking reader accepts it
+    for p in PLACEMENTS:
+        np.testing.assert_array_equal(s.samples(p).t_ns, damaged.samples(p).t_ns)
+    assert s.events == damaged.events
+    assert s.metadata == damaged.metadata
+    assert s.attachments == damaged.attachments
+
+
+def test_bad_files_raise_session_file_error(tmp_path: Path) -> None:
+    text = tmp_path / "notes.txt"
+    text.write_text("hello, this is not MCAP at all\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="some-other-recorder")
+        w.finish()  # type: ignore[no-untyped-call]
+    for path, words in [(text, "not an MCAP"), (empty, "too short"),
+                        (other, "some-other-recorder"), (tmp_path / "nope.mcap", "cannot read")]:
+        with pytest.raises(SessionFileError, match=words):
+            open_session(path)
+
+
+def test_trials_statuses_redo_and_truncation() -> None:
+    evs = trial_events("t1", 0)
+    evs += trial_events("t2", 10 * 10**9, outcome="invalid", message="seat sensor stalled")
+    evs += trial_events("t2", 20 * 10**9, extra={"redo": True})
+    evs += [Event(30 * 10**9, "trial_end", "t3", "a2", 3.0, 1, "skipped", "subject unwell")]
+    evs += trial_events("t4", 40 * 10**9, outcome=None)
+    trials = build_trials(evs, truncated=True)
+    got = [(r.trial_id, r.status, r.reason, r.attempt) for r in trials]
+    assert got == [("t1", "completed", "", 1), ("t2", "invalid", "seat sensor stalled", 1),
+                   ("t2", "completed", "", 2), ("t3", "skipped", "subject unwell", 1),
+                   ("t4", "aborted", "file truncated", 1)]
+    assert trials[2].extra == {"redo": True}
+    t1 = trials[0]
+    assert (t1.start_ns, t1.hold_start_ns, t1.hold_end_ns, t1.end_ns) == (0, 2e9, 3e9, 4e9)
+    assert build_trials(evs, truncated=False)[-1].reason == "no trial_end recorded"
+
+
+def test_copy_trials_for_resume_gives_one_file_without_duplicates(tmp_path: Path) -> None:
+    old = tmp_path / "old.mcap"
+    items: list[StreamItem] = list(make_stream(16.0))
+    items += trial_events("t1", 0)
+    items += trial_events("t2", 5 * 10**9, outcome="invalid", message="stall")
+    items += trial_events("t2", 10 * 10**9, extra={"redo": True})
+    items += trial_events("t3", 15 * 10**9, outcome=None)  # cut by the crash
+    items.sort(key=lambda i: i.t_host_ns if isinstance(i, RawChunk) else
+               (int(i.t_ns[0]) if isinstance(i, SampleBatch) else i.t_ns))
+    write(old, items)
+    new = tmp_path / "new.mcap"
+    with SessionWriter(new) as w:
+        end = w.copy_trials_from(open_session(old), ["t1", "t2"])
+        assert end == 14 * 10**9
+        for ev in trial_events("t3", end + 10**9):
+            w(ev)
+    s = open_session(new)
+    got = [(r.trial_id, r.status, r.attempt) for r in s.trials()]
+    assert got == [("t1", "completed", 1), ("t2", "completed", 1), ("t3", "completed", 1)]
+    t = s.samples("seat").t_ns
+    assert t.min() >= 0
+    assert t.max() < 14 * 10**9 + BATCH * DT_NS
+    # the invalid attempt is not copied
+    assert not np.any((t > 4 * 10**9 + BATCH * DT_NS) & (t < 10 * 10**9))
+    assert np.all(np.diff(t) > 0)
