@@ -1,9 +1,91 @@
-"""`daq` commands: decode (to be filled in)."""
+"""`daq decode`: decode a raw WIT capture into a table of frames."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import typer
+
+from daq.wit.codec import Decoder, Frames
+from daq.wit.units import GYRO_FULL_SCALE_DPS_DEFAULT
+
+_CHUNK_BYTES = 1 << 20
+_MCAP_MAGIC = b"\x89MCAP"
+
+
+def _fail(msg: str) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code=2)
+
+
+def decode_file(path: Path, gyro_full_scale_dps: float) -> tuple[Frames, Decoder]:
+    """Decode a whole raw capture file, reading it in 1 MiB chunks."""
+    dec = Decoder(gyro_full_scale_dps)
+    parts = []
+    with path.open("rb") as fh:
+        while chunk := fh.read(_CHUNK_BYTES):
+            parts.append(dec.feed(chunk).frames)
+    parts.append(dec.flush().frames)
+    return Frames.concat(parts), dec
+
+
+def decode(
+    file: Path = typer.Argument(..., help="Raw capture: the bytes a sensor sent, as recorded."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Write the frame table to FILE.csv or FILE.parquet."
+    ),
+    stats: bool = typer.Option(False, "--stats", help="Print decoder counters as one JSON object."),
+    gyro_fs: float = typer.Option(
+        GYRO_FULL_SCALE_DPS_DEFAULT, "--gyro-fs", help="Gyro full scale, deg/s (2000 or 4000)."
+    ),
+) -> None:
+    """Decode a raw WIT capture: one row per valid frame, values in physical units.
+
+    Without --out or --stats the table goes to standard output as CSV.
+    """
+    if out is not None and out.suffix.lower() not in (".csv", ".parquet"):
+        raise _fail(f"--out must end in .csv or .parquet, got {out.name!r}")
+    if gyro_fs <= 0:
+        raise _fail(f"--gyro-fs must be positive, got {gyro_fs}")
+    if not file.exists():
+        raise _fail(f"no such file: {file}")
+    if not file.is_file():
+        raise _fail(f"not a regular file: {file}")
+    try:
+        with file.open("rb") as fh:
+            head = fh.read(len(_MCAP_MAGIC))
+        if head == _MCAP_MAGIC:
+            raise _fail(
+                f"{file} is an MCAP session file, not a raw capture; "
+                "replay its raw channel with replay:// instead"
+            )
+        frames, dec = decode_file(file, gyro_fs)
+    except OSError as exc:
+        raise _fail(f"cannot read {file}: {exc.strerror or exc}") from exc
+
+    if len(frames) == 0 and dec.stats.bytes_seen > 0:
+        typer.echo(
+            f"warning: no valid WIT frame in {dec.stats.bytes_seen} bytes "
+            "(wrong file, or a capture at the wrong baud rate?)",
+            err=True,
+        )
+    table = frames.to_pandas()
+    if out is not None:
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            if out.suffix.lower() == ".csv":
+                table.to_csv(out, index=False)
+            else:
+                table.to_parquet(out, index=False)
+        except OSError as exc:
+            raise _fail(f"cannot write {out}: {exc.strerror or exc}") from exc
+    if stats:
+        typer.echo(json.dumps(dec.stats.as_dict()))
+    elif out is None:
+        typer.echo(table.to_csv(index=False), nl=False)
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
+    app.command("decode")(decode)

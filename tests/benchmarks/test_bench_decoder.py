@@ -1,0 +1,96 @@
+"""Decoder throughput against a per-byte Python state machine (the vendor SDK's approach)."""
+
+from __future__ import annotations
+
+import statistics
+import struct
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from daq.wit.codec import Decoder, encode_standard
+
+FLOOR = 50.0
+GOAL = 100.0
+CHUNK = 1 << 20  # the read size of `daq decode`
+
+
+class PerByteDecoder:
+    """Byte-at-a-time WIT parser as in WitMotion's Python SDK: a list buffer, one check per byte."""
+
+    def __init__(self) -> None:
+        self.buf: list[int] = []
+        self.frames: list[tuple[int, tuple[float, ...]]] = []
+
+    def feed(self, data: bytes) -> None:
+        buf = self.buf
+        for b in data:
+            buf.append(b)
+            if buf[0] != 0x55:
+                del buf[0]
+                continue
+            if len(buf) < 11:
+                continue
+            if sum(buf[:10]) & 0xFF != buf[10]:
+                del buf[0]
+                continue
+            t = buf[1]
+            v = struct.unpack("<4h", bytes(buf[2:10]))
+            if t == 0x51:
+                self.frames.append((t, (v[0] / 32768 * 16, v[1] / 32768 * 16, v[2] / 32768 * 16,
+                                        v[3] / 100)))
+            elif t == 0x52:
+                self.frames.append((t, tuple(x / 32768 * 2000 for x in v[:3])))
+            elif t == 0x53:
+                self.frames.append((t, tuple(x / 32768 * 180 for x in v[:3])))
+            del buf[:11]
+
+
+def _stream(ticks: int) -> bytes:
+    rng = np.random.default_rng(0)
+    parts = [
+        encode_standard(t, rng.integers(-32768, 32767, (ticks, 4))) for t in (0x51, 0x52, 0x53)
+    ]
+    rows = [np.frombuffer(p, np.uint8).reshape(ticks, 11) for p in parts]
+    return np.stack(rows, axis=1).tobytes()  # 0x51 0x52 0x53 interleaved per tick
+
+
+def _median_s(fn: Callable[[], int], repeats: int) -> tuple[float, int]:
+    times, out = [], 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def test_decoder_throughput_vs_per_byte() -> None:
+    data = _stream(60_000)  # 1.98 MB: 37.5 s of acc+gyro+angle at 1.6 kHz
+    small = data[: 33 * 6000]
+
+    def vectorised() -> int:
+        dec = Decoder()
+        n = 0
+        for i in range(0, len(data), CHUNK):
+            n += len(dec.feed(data[i : i + CHUNK]).frames)
+        return n
+
+    def per_byte() -> int:
+        ref = PerByteDecoder()
+        for i in range(0, len(small), CHUNK):
+            ref.feed(small[i : i + CHUNK])
+        return len(ref.frames)
+
+    t_vec, n_vec = _median_s(vectorised, 7)
+    t_ref, n_ref = _median_s(per_byte, 3)
+    assert n_vec == 180_000
+    assert n_ref == 18_000
+    mb_s = len(data) / t_vec / 1e6
+    ref_mb_s = len(small) / t_ref / 1e6
+    ratio = mb_s / ref_mb_s
+    print(
+        f"\ndecoder: {mb_s:.0f} MB/s (median of 7, {CHUNK} B reads); per-byte state machine "
+        f"{ref_mb_s:.2f} MB/s; ratio {ratio:.0f}x (floor {FLOOR:.0f}x, goal {GOAL:.0f}x)"
+    )
+    assert ratio >= FLOOR
