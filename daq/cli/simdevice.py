@@ -1,9 +1,103 @@
-"""`daq` commands: sim-device (to be filled in)."""
+"""`daq sim-device`: a simulated WT9011G4K on a pseudo-terminal, for serial tests and demos."""
 
 from __future__ import annotations
 
+import signal
+import sys
+from types import FrameType
+from typing import Any
+
 import typer
+
+from daq.clock import SystemClock
+from daq.sim import SimDevice, SimWorld
+from daq.sim.pty import PtyDevice
+from daq.sim.world import FAULT_KINDS
+from daq.stream import PLACEMENTS
+from daq.wit.commands import BAUD_CODES
+
+FAULT_HELP = (
+    "Fault to inject: KIND, KIND@AT_S or KIND@AT_S:KEY=VALUE,... e.g. stall@5:duration_s=2, "
+    "drop@1:frames=20, "
+    "corrupt@2, disconnect@3, artefact@1. Repeatable."
+)
+
+
+def parse_fault(text: str) -> tuple[str, dict[str, Any]]:
+    """``stall@5:duration_s=2`` -> (``stall``, {at_s: 5.0, duration_s: 2.0})."""
+    head, _, opts = text.partition(":")
+    kind, _, at = head.partition("@")
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"unknown fault {kind!r}; choose from {', '.join(FAULT_KINDS)}")
+    kw: dict[str, Any] = {}
+    try:
+        if at:
+            kw["at_s"] = float(at)
+        for item in filter(None, opts.split(",")):
+            key, eq, value = item.partition("=")
+            if not eq:
+                raise ValueError(f"fault option {item!r} is not KEY=VALUE")
+            kw[key] = int(value) if key == "frames" else float(value)
+    except ValueError as exc:
+        raise ValueError(f"bad fault {text!r}: {exc}") from None
+    return kind, kw
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
+
+    @app.command("sim-device")
+    def sim_device(
+        placement: str = typer.Option("seat", help="Placement: " + ", ".join(PLACEMENTS)),
+        rate: float = typer.Option(1600.0, help="Output rate, Hz."),
+        baud: int = typer.Option(921600, help="Device baud rate."),
+        framing: str = typer.Option("standard", help="standard (11-byte) or packet (0x61)."),
+        rsw: str = typer.Option("0x0002", help="Content register RSW (0x0002: acc only)."),
+        frequency: float = typer.Option(3.0, help="Exciter frequency, Hz (0: at rest)."),
+        fault: list[str] = typer.Option([], help=FAULT_HELP),
+        seed: int = typer.Option(0, help="Seed of the simulated world."),
+    ) -> None:
+        """Behave like a WT9011G4K on a new pseudo-terminal; its path is the first line out."""
+        if placement not in PLACEMENTS:
+            raise _fail(f"unknown placement {placement!r}; choose from {', '.join(PLACEMENTS)}")
+        if baud not in BAUD_CODES:
+            raise _fail(f"unsupported baud {baud}; choose from {', '.join(map(str, BAUD_CODES))}")
+        if not rate > 0:
+            raise _fail("rate must be positive")
+        try:
+            rsw_value = int(rsw, 0)
+            faults = [parse_fault(f) for f in fault]
+            world = SimWorld(SystemClock(), rate_hz=max(rate, 1600.0), seed=seed)
+            device = SimDevice(world, placement, rate_hz=rate, baud=baud, framing=framing,
+                               rsw=rsw_value)
+        except ValueError as exc:
+            raise _fail(str(exc)) from None
+        if frequency > 0:
+            world.exciter.set_frequency(frequency)
+            world.exciter.start()
+        for kind, kw in faults:
+            world.inject(kind, placement, **kw)
+        server = PtyDevice(device)
+        world.devices[placement] = device
+        stopping = False
+
+        def on_term(signum: int, frame: FrameType | None) -> None:
+            nonlocal stopping
+            stopping = True
+
+        signal.signal(signal.SIGTERM, on_term)
+        print(server.path, flush=True)
+        try:
+            server.serve(lambda: stopping)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            disconnected = server.closed
+            server.close()
+        if disconnected:
+            print(f"{server.path}: disconnected (fault)", file=sys.stderr, flush=True)

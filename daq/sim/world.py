@@ -1,0 +1,454 @@
+"""Physics of the simulated rig: exciter, plate, seat, head and the four patch sensors.
+
+Everything is a vectorised function of a placement's sample indices, and deterministic given the
+seeds: the same index range gives the same samples whatever the order or size of the requests.
+Random parts (sensor noise, seat noise) are drawn in fixed blocks of samples, each block from its
+own seeded generator, so that any range can be computed without replaying the ones before it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daq.clock import Clock
+from daq.stream import PLACEMENTS
+
+if TYPE_CHECKING:
+    from daq.sim.device import SimDevice
+
+#: Head transmissibility: (posture, frequencies Hz) -> complex seat-to-head gain.
+Transmissibility = Callable[[str, NDArray[np.float64]], NDArray[np.complex128]]
+
+G_M_S2 = 9.80665  #: standard gravity, m/s²
+PLATE_AMPLITUDE_M = 0.003  #: plate displacement amplitude of the study, m
+RAMP_S = 1.5  #: exciter start-up and run-down time, s
+ACC_FULL_SCALE_G = 16.0
+#: Accelerometer noise density, µg/√Hz: consumer MEMS class (MPU-6050 400, ICM-42688 70,
+#: BMI270 160); the WT9011G4K's part is not documented, so a mid value.
+NOISE_DENSITY_UG_RTHZ = 150.0
+SEAT_NOISE_G = 0.0005  #: rms of the seat's own small mechanical vibration, g
+GYRO_NOISE_DPS = 0.05  #: rms gyro noise per sample, deg/s
+DRIFT_PPM = 30.0  #: device crystals are drawn within ± this many ppm
+FAULT_KINDS = ("artefact", "corrupt", "drop", "stall", "disconnect")
+
+_BLOCK = 16384  #: samples per seeded noise block
+_HEAD = ("forehead", "backhead")
+_TEMP_C = {"forehead": 33.0, "backhead": 33.5, "seat": 27.0, "plate": 24.0}
+
+
+def _flat(posture: str, freqs_hz: NDArray[np.float64]) -> NDArray[np.complex128]:
+    return np.ones(np.shape(freqs_hz), dtype=np.complex128)
+
+
+@dataclass
+class Fault:
+    """A fault injected at one placement from ``t_ns`` (session clock, ns)."""
+
+    kind: str
+    placement: str
+    t_ns: int
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+class Exciter:
+    """The motor driving the plate: sinusoidal displacement, ramped on start and stop.
+
+    The phase is continuous across frequency changes and the envelope ramps linearly over
+    ``ramp_s`` from wherever it is, so a stop during the start-up ramp runs down smoothly.
+    """
+
+    def __init__(self, clock: Clock, ramp_s: float = RAMP_S,
+                 amplitude_m: float = PLATE_AMPLITUDE_M) -> None:
+        self._clock = clock
+        self.ramp_s = ramp_s
+        self.amplitude_m = amplitude_m
+        t0 = clock.now_ns()
+        # Frequency segments: start time ns, frequency Hz, phase (rad) at the start.
+        self._seg_t: list[int] = [t0]
+        self._seg_f: list[float] = [1.0]
+        self._seg_ph: list[float] = [0.0]
+        # Envelope breakpoints (time ns, envelope 0..1), linear in between.
+        self._env_t: list[int] = [t0]
+        self._env_v: list[float] = [0.0]
+        self._running = False
+        #: bumped on every change, so that output computed ahead can be recomputed
+        self.changes = 0
+
+    @property
+    def frequency_hz(self) -> float:
+        """Frequency the exciter is set to, Hz."""
+        return self._seg_f[-1]
+
+    @property
+    def running(self) -> bool:
+        """True between ``start()`` and ``stop()``."""
+        return self._running
+
+    def set_frequency(self, hz: float) -> None:
+        """Set the drive frequency (Hz) from now on, phase continuous."""
+        if not (hz > 0 and math.isfinite(hz)):
+            raise ValueError(f"exciter frequency must be positive, got {hz}")
+        t = self._clock.now_ns()
+        self.changes += 1
+        ph = self._seg_ph[-1] + 2 * math.pi * self._seg_f[-1] * (t - self._seg_t[-1]) * 1e-9
+        if t == self._seg_t[-1]:
+            self._seg_f[-1] = float(hz)
+        else:
+            self._seg_t.append(t)
+            self._seg_f.append(float(hz))
+            self._seg_ph.append(math.fmod(ph, 2 * math.pi))
+
+    def start(self) -> None:
+        """Start the motor: the amplitude ramps up over ``ramp_s``."""
+        self._ramp_to(1.0)
+        self._running = True
+
+    def stop(self) -> None:
+        """Stop the motor: the amplitude ramps down over ``ramp_s``."""
+        self._ramp_to(0.0)
+        self._running = False
+
+    def _ramp_to(self, target: float) -> None:
+        t = self._clock.now_ns()
+        self.changes += 1
+        now_v = float(self.envelope(np.array([t], dtype=np.int64))[0])
+        while self._env_t and self._env_t[-1] >= t:
+            self._env_t.pop()
+            self._env_v.pop()
+        self._env_t.append(t)
+        self._env_v.append(now_v)
+        self._env_t.append(t + round(abs(target - now_v) * self.ramp_s * 1e9) + 1)
+        self._env_v.append(target)
+
+    def envelope(self, t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Amplitude envelope (0..1) at times ``t_ns``."""
+        t0 = self._env_t[0]
+        return np.interp((t_ns - t0).astype(np.float64),
+                         np.asarray(self._env_t, dtype=np.float64) - t0,
+                         np.asarray(self._env_v, dtype=np.float64))
+
+    def segments(self, t_ns: NDArray[np.int64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """Frequency segment index and drive phase (rad) at times ``t_ns``."""
+        seg_t = np.asarray(self._seg_t, dtype=np.int64)
+        i = np.searchsorted(seg_t, t_ns, side="right") - 1
+        i = np.clip(i, 0, len(seg_t) - 1)
+        f = np.asarray(self._seg_f)[i]
+        phase = np.asarray(self._seg_ph)[i] + 2 * np.pi * f * ((t_ns - seg_t[i]) * 1e-9)
+        return i, phase
+
+    def segment_frequencies_hz(self) -> NDArray[np.float64]:
+        """Frequency of every segment so far, Hz."""
+        return np.asarray(self._seg_f, dtype=np.float64)
+
+
+def _random_rotation(rng: np.random.Generator) -> NDArray[np.float64]:
+    """Uniformly random rotation matrix (patch frame -> world frame)."""
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+class SimWorld:
+    """The simulated rig: plate, rigid seat, a subject's head, four patch sensors.
+
+    ``transmissibility(posture, freqs_hz)`` is the complex seat-to-head gain, injected so that
+    ``daq`` needs no model of its own. Sample ``k`` of a placement is taken at
+    ``sample_times_ns(placement, k)``: each patch runs on its own slightly-off crystal.
+    """
+
+    def __init__(self, clock: Clock, transmissibility: Transmissibility | None = None,
+                 subject_seed: int | None = None, rate_hz: float = 1600.0,
+                 seed: int = 0) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate must be positive, got {rate_hz}")
+        self.clock = clock
+        self.transmissibility: Transmissibility = transmissibility or _flat
+        self.subject_seed = subject_seed
+        self.rate_hz = float(rate_hz)
+        self.seed = int(seed)
+        self.start_ns = clock.now_ns()
+        self.exciter = Exciter(clock)
+        self.noise_density_ug_rthz = NOISE_DENSITY_UG_RTHZ
+        #: per-sample rms of sensor noise over the Nyquist band, g
+        self.noise_rms_g = NOISE_DENSITY_UG_RTHZ * 1e-6 * math.sqrt(self.rate_hz / 2)
+        self._subject: dict[str, str] = {}
+        self._posture_t: list[int] = [self.start_ns]
+        self._posture: list[str] = ["a0"]
+        self._gain_cache: dict[tuple[str, float], complex] = {}
+        self.faults: list[Fault] = []
+        #: one simulated device per placement, made by ``daq.sim.device.device_for``
+        self.devices: dict[str, SimDevice] = {}
+        self._changes = 0
+        self._artefacts: dict[str, list[tuple[int, int, float, NDArray[np.float64]]]] = {
+            p: [] for p in PLACEMENTS}
+        self._noise_cache: dict[tuple[str, int], NDArray[np.float32]] = {}
+
+        self.rotation: dict[str, NDArray[np.float64]] = {}
+        self.drift_ppm: dict[str, float] = {}
+        self.offset_ns: dict[str, int] = {}
+        for i, p in enumerate(PLACEMENTS):
+            rng = np.random.default_rng([self.seed, 1, i])
+            self.rotation[p] = _random_rotation(rng)
+            self.drift_ppm[p] = float(rng.uniform(-DRIFT_PPM, DRIFT_PPM))
+            self.offset_ns[p] = int(rng.uniform(0, 1e9 / self.rate_hz))
+        # Nodding: forehead = COM + nod, backhead = COM - nod, nod = ratio x COM lagged by phase.
+        if subject_seed is None:
+            self.nod_ratio, self.nod_phase_rad = 0.10, 0.35
+        else:
+            srng = np.random.default_rng([int(subject_seed), 2])
+            self.nod_ratio = float(srng.uniform(0.06, 0.16))
+            self.nod_phase_rad = float(srng.uniform(0.1, 0.6))
+
+    # --- subject, posture, faults -------------------------------------------------------------
+
+    def describe_subject(self, d: dict[str, str]) -> None:
+        """Store the true subject parameters (returned by ``truth()``)."""
+        self._subject = {str(k): str(v) for k, v in d.items()}
+
+    @property
+    def version(self) -> int:
+        """Grows with every change of exciter, posture or faults (devices generate ahead)."""
+        return self._changes + self.exciter.changes
+
+    @property
+    def posture(self) -> str:
+        """Posture the subject holds now."""
+        return self._posture[-1]
+
+    def set_posture(self, name: str) -> None:
+        """The subject takes posture ``name`` (a0...a7) from now on."""
+        t = self.clock.now_ns()
+        self._changes += 1
+        if t == self._posture_t[-1]:
+            self._posture[-1] = name
+        else:
+            self._posture_t.append(t)
+            self._posture.append(name)
+
+    def inject(self, kind: str, placement: str, **kw: Any) -> Fault:
+        """Inject a fault at ``placement`` from now (or ``at_s`` seconds from now).
+
+        Kinds and keywords: ``artefact`` (duration_s=0.4, amplitude_g=1.5), ``corrupt``
+        (frames=5: one byte damaged in each), ``drop`` (frames=16 not sent), ``stall``
+        (duration_s=2.0 without output; those samples are lost), ``disconnect``
+        (duration_s=None: for good).
+        """
+        if kind not in FAULT_KINDS:
+            raise ValueError(f"unknown fault {kind!r}; choose from {', '.join(FAULT_KINDS)}")
+        if placement not in PLACEMENTS:
+            raise ValueError(f"unknown placement {placement!r}")
+        at_s = float(kw.pop("at_s", 0.0))
+        fault = Fault(kind, placement, self.clock.now_ns() + round(at_s * 1e9), dict(kw))
+        if kind == "artefact":
+            rng = np.random.default_rng([self.seed, 3, len(self._artefacts[placement])])
+            direction = rng.normal(size=3)
+            self._artefacts[placement].append((
+                fault.t_ns, round(float(kw.get("duration_s", 0.4)) * 1e9),
+                float(kw.get("amplitude_g", 1.5)), direction / np.linalg.norm(direction)))
+        self.faults.append(fault)
+        self._changes += 1
+        return fault
+
+    def faults_at(self, placement: str) -> list[Fault]:
+        """Byte-level faults (not artefacts) injected at ``placement``."""
+        return [f for f in self.faults if f.placement == placement and f.kind != "artefact"]
+
+    def truth(self) -> dict[str, str]:
+        """Everything needed to validate an analysis against what was simulated."""
+        t: dict[str, str] = {f"subject.{k}": v for k, v in self._subject.items()}
+        t.update({
+            "seed": str(self.seed),
+            "subject_seed": "nominal" if self.subject_seed is None else str(self.subject_seed),
+            "rate_hz": repr(self.rate_hz),
+            "plate_amplitude_m": repr(self.exciter.amplitude_m),
+            "exciter_ramp_s": repr(self.exciter.ramp_s),
+            "noise_density_ug_rthz": repr(self.noise_density_ug_rthz),
+            "noise_rms_g": repr(self.noise_rms_g),
+            "seat_noise_g": repr(SEAT_NOISE_G),
+            "nod_ratio": repr(self.nod_ratio),
+            "nod_phase_rad": repr(self.nod_phase_rad),
+        })
+        for p in PLACEMENTS:
+            t[f"orientation.{p}"] = " ".join(f"{v:.6f}" for v in self.rotation[p].ravel())
+            t[f"gravity_in_patch.{p}"] = " ".join(f"{v:.6f}" for v in self.rotation[p][2])
+            t[f"drift_ppm.{p}"] = f"{self.drift_ppm[p]:.3f}"
+        return t
+
+    # --- time base ----------------------------------------------------------------------------
+
+    def period_ns(self, placement: str) -> float:
+        """Sample period of a placement's crystal, ns."""
+        return 1e9 / (self.rate_hz * (1 + self.drift_ppm[placement] * 1e-6))
+
+    def sample_times_ns(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Session-clock time (ns) at which sample ``k`` of ``placement`` is taken."""
+        base = self.start_ns + self.offset_ns[placement]
+        return base + np.round(np.asarray(k, dtype=np.float64)
+                               * self.period_ns(placement)).astype(np.int64)
+
+    def index_at(self, placement: str, t_ns: int) -> int:
+        """Number of samples of ``placement`` taken at or before ``t_ns``."""
+        base = self.start_ns + self.offset_ns[placement]
+        k = math.floor((t_ns - base) / self.period_ns(placement)) + 1
+        return max(k, 0)
+
+    # --- physics ------------------------------------------------------------------------------
+
+    def _gains(self, seg: NDArray[np.intp], t_ns: NDArray[np.int64]) -> NDArray[np.complex128]:
+        pt = np.asarray(self._posture_t, dtype=np.int64)
+        pi = np.clip(np.searchsorted(pt, t_ns, side="right") - 1, 0, len(pt) - 1)
+        freqs = self.exciter.segment_frequencies_hz()
+        n_post = len(self._posture)
+        combo = seg.astype(np.int64) * n_post + pi
+        if len(combo) and combo[0] == combo[-1]:  # both indices grow with t: one combination
+            uniq, inv = combo[:1], np.zeros(len(combo), dtype=np.intp)
+        else:
+            uniq, inv = np.unique(combo, return_inverse=True)
+        table = np.empty(len(uniq), dtype=np.complex128)
+        for j, c in enumerate(uniq):
+            f = float(freqs[c // n_post])
+            posture = self._posture[int(c % n_post)]
+            key = (posture, f)
+            if key not in self._gain_cache:
+                g = self.transmissibility(posture, np.array([f]))
+                self._gain_cache[key] = complex(np.asarray(g).ravel()[0])
+            table[j] = self._gain_cache[key]
+        out: NDArray[np.complex128] = table[inv.ravel()]
+        return out
+
+    def vertical_motion_g(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Vertical acceleration (g, world frame, gravity excluded) of ``placement`` at samples k.
+
+        Noise-free apart from the seat's own small vibration.
+        """
+        k = np.asarray(k, dtype=np.int64)
+        t = self.sample_times_ns(placement, k)
+        if placement == "seat":
+            return self.vertical_at_g("seat", t) + SEAT_NOISE_G * self._noise(
+                placement, k, 1, 4)[:, 0]
+        return self.vertical_at_g(placement, t)
+
+    def vertical_at_g(self, placement: str, t_ns: NDArray[np.int64],
+                      *, part: str = "total") -> NDArray[np.float64]:
+        """Noise-free vertical acceleration (g) of a body point at times ``t_ns`` (session ns).
+
+        ``placement`` is a patch, or ``head`` for the head's centre of mass. For the head
+        patches ``part`` may be ``com`` or ``nod``: the nodding component is added to the
+        centre-of-mass motion at the forehead and subtracted at the back of the head.
+        """
+        t = np.asarray(t_ns, dtype=np.int64)
+        seg, phase = self.exciter.segments(t)
+        f = self.exciter.segment_frequencies_hz()[seg]
+        amp_g = -((2 * np.pi * f) ** 2) * self.exciter.amplitude_m * self.exciter.envelope(t)
+        amp_g /= G_M_S2
+        if placement in ("plate", "seat"):
+            return amp_g * np.sin(phase)
+        if placement not in (*_HEAD, "head"):
+            raise ValueError(f"unknown placement {placement!r}")
+        gain = self._gains(seg, t)
+        mag, arg = np.abs(gain), np.angle(gain)
+        com = mag * amp_g * np.sin(phase + arg)
+        if placement == "head" or part == "com":
+            return com
+        nod = self.nod_ratio * mag * amp_g * np.sin(phase + arg - self.nod_phase_rad)
+        if part == "nod":
+            return nod
+        return com + nod if placement == "forehead" else com - nod
+
+    def _noise(self, placement: str, k: NDArray[np.int64], ncols: int,
+               stream: int) -> NDArray[np.float64]:
+        """Unit-variance white noise (n, ncols) for samples k, the same for a k whatever asks."""
+        out = np.empty((len(k), ncols))
+        if len(k) == 0:
+            return out
+        order = None if np.all(k[1:] >= k[:-1]) else np.argsort(k, kind="stable")
+        ks = k if order is None else k[order]
+        blocks = ks // _BLOCK
+        pidx = PLACEMENTS.index(placement)
+        # ks is sorted, so each block's samples are one contiguous run.
+        edges = np.flatnonzero(np.diff(blocks)) + 1
+        starts = np.concatenate(([0], edges))
+        ends = np.concatenate((edges, [len(ks)]))
+        dest = out if order is None else np.empty_like(out)
+        for a, e in zip(starts.tolist(), ends.tolist(), strict=True):
+            b = int(blocks[a])
+            key = (f"{placement}/{stream}", b)
+            arr = self._noise_cache.get(key)
+            if arr is None:
+                if len(self._noise_cache) > 64:
+                    self._noise_cache.clear()
+                rng = np.random.default_rng([self.seed, stream, pidx, b])
+                arr = rng.standard_normal((_BLOCK, ncols), dtype=np.float32)
+                self._noise_cache[key] = arr
+            lo = int(ks[a]) - b * _BLOCK
+            if int(ks[e - 1]) - int(ks[a]) == e - a - 1:  # consecutive: a slice, not a gather
+                dest[a:e] = arr[lo:lo + e - a, :ncols]
+            else:
+                dest[a:e] = arr[ks[a:e] - b * _BLOCK, :ncols]
+        if order is not None:
+            out[order] = dest
+        return out
+
+    def specific_force_g(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.float64]:
+        """What an ideal accelerometer in the patch frame reads (g, (n, 3)): motion + gravity.
+
+        Includes movement artefacts, excludes sensor noise.
+        """
+        k = np.asarray(k, dtype=np.int64)
+        world = np.zeros((len(k), 3))
+        world[:, 2] = 1.0 + self.vertical_motion_g(placement, k)
+        arts = self._artefacts[placement]
+        if arts:
+            t = self.sample_times_ns(placement, k)
+            for t0, dur, amp, direction in arts:
+                tau = (t - t0) / dur
+                inside = (tau >= 0) & (tau < 1)
+                if inside.any():
+                    bump = amp * np.sin(np.pi * tau[inside]) ** 2 * np.sin(6 * np.pi * tau[inside])
+                    world[inside] += bump[:, None] * direction[None, :]
+        # Rows are world vectors; the patch reads R^T v, i.e. v @ R.
+        return world @ self.rotation[placement]
+
+    def measured_g(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Specific force plus sensor noise, g (n, 3), before quantisation."""
+        k = np.asarray(k, dtype=np.int64)
+        return self.specific_force_g(placement, k) + self.noise_rms_g * self._noise(
+            placement, k, 3, 5)
+
+    def acc_counts(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.int16]:
+        """Accelerometer output in int16 counts (±16 g full scale), (n, 3)."""
+        return quantise_g(self.measured_g(placement, k))
+
+    def gyro_dps(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Angular rate (deg/s, (n, 3)): the patches hardly rotate, so mostly noise."""
+        k = np.asarray(k, dtype=np.int64)
+        return GYRO_NOISE_DPS * self._noise(placement, k, 3, 6)
+
+    def angles_deg(self, placement: str) -> tuple[float, float, float]:
+        """Roll, pitch, yaw (deg) of the patch, from its mounting orientation."""
+        r = self.rotation[placement]
+        gx, gy, gz = r[2]
+        roll = math.degrees(math.atan2(gy, gz))
+        pitch = math.degrees(math.atan2(-gx, math.hypot(gy, gz)))
+        yaw = math.degrees(math.atan2(r[1, 0], r[0, 0]))
+        return roll, pitch, yaw
+
+    def temperature_c(self, placement: str) -> float:
+        """Chip temperature of a patch, °C."""
+        return _TEMP_C.get(placement, 25.0)
+
+
+def quantise_g(a_g: NDArray[np.float64]) -> NDArray[np.int16]:
+    """g -> int16 counts at ±16 g full scale, saturating like the part."""
+    c = np.rint(a_g * (32768.0 / ACC_FULL_SCALE_G))
+    return np.clip(c, -32768, 32767).astype(np.int16)

@@ -1,0 +1,106 @@
+"""``sim://PLACEMENT`` transport: the simulated WT9011G4K of one placement of a ``SimWorld``.
+
+URL options: ``sim://seat?framing=packet`` (20-byte packets), ``baud=...`` (the host side's
+speed; a mismatch with the device's baud gives garbage, as on a real port). One ``SimDevice``
+per placement lives in the world, so a probe and the rig opening the same URL share it.
+"""
+
+from __future__ import annotations
+
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+
+from daq.clock import Clock
+from daq.sim.device import device_for
+from daq.sim.world import SimWorld
+from daq.stream import PLACEMENTS
+from daq.transports.base import Read, Transport, TransportError
+
+#: A host read returns at most this many bytes (a typical USB-serial driver buffer).
+MAX_READ_BYTES = 4096
+
+
+def garbage(data_len: int, host_baud: int, device_baud: int, seed: int) -> bytes:
+    """What a UART at ``host_baud`` makes of ``data_len`` bytes sent at ``device_baud``."""
+    n = int(data_len * min(1.0, host_baud / device_baud)) if data_len else 0
+    return np.random.default_rng([seed, data_len]).integers(0, 256, n, dtype=np.uint8).tobytes()
+
+
+class SimTransport(Transport):
+    """Reads the device output due up to ``clock.now_ns()``; writes go to its commands."""
+
+    def __init__(self, url: str, clock: Clock, *, world: SimWorld) -> None:
+        super().__init__(url, clock)
+        parts = urlsplit(url)
+        placement = parts.netloc or parts.path.strip("/")
+        if placement not in PLACEMENTS:
+            raise TransportError(
+                f"{url}: unknown placement {placement!r}; expected one of {', '.join(PLACEMENTS)}")
+        query = {k: v[-1] for k, v in parse_qs(parts.query).items()}
+        unknown = set(query) - {"framing", "baud"}
+        if unknown:
+            raise TransportError(f"{url}: unknown option {sorted(unknown)[0]!r}")
+        framing = query.get("framing", "standard")
+        if framing not in ("standard", "packet"):
+            raise TransportError(f"{url}: framing must be standard or packet, not {framing!r}")
+        self.placement = placement
+        self.device = device_for(world, placement, framing)
+        try:
+            self.host_baud: int | None = int(query["baud"]) if "baud" in query else None
+        except ValueError:
+            raise TransportError(f"{url}: baud must be a number") from None
+        self._closed = False
+        self._reads = 0
+
+    @property
+    def connected(self) -> bool:
+        """False after ``close()`` or while the device is disconnected."""
+        return not self._closed and self.device.connected
+
+    def _matched(self) -> bool:
+        return self.host_baud is None or self.host_baud == self.device.settings.baud
+
+    def read(self, timeout_s: float) -> list[Read]:
+        """Bytes due since the last read, in chunks of at most ``MAX_READ_BYTES``.
+
+        When nothing is due, waits on the clock (up to ``timeout_s``) for the next tick, so a
+        simulated clock advances as a blocking serial read would let real time pass.
+        """
+        if self._closed:
+            raise TransportError(f"{self.url}: transport is closed")
+        data = self.device.poll()
+        if not data and timeout_s > 0:
+            rate = self.device.delivered_rate_hz() if self.device.connected else 0.0
+            wait = min(timeout_s, 1.0 / rate + 0.002) if rate > 0 else timeout_s
+            self.clock.sleep(wait)
+            data = self.device.poll()
+        if not data:
+            return []
+        if not self._matched():
+            assert self.host_baud is not None
+            self._reads += 1
+            data = garbage(len(data), self.host_baud, self.device.settings.baud, self._reads)
+        t = self.clock.now_ns()
+        return [(t, data[i:i + MAX_READ_BYTES]) for i in range(0, len(data), MAX_READ_BYTES)]
+
+    def write(self, data: bytes) -> None:
+        """Send a command; at a mismatched baud the device cannot understand it."""
+        if self._closed:
+            raise TransportError(f"{self.url}: transport is closed")
+        if self._matched():
+            self.device.write(data)
+
+    def set_baud(self, baud: int) -> None:
+        """Change the host-side speed."""
+        self.host_baud = int(baud)
+
+    def reopen(self) -> None:
+        """Open again; fails while the device is disconnected."""
+        if not self.device.connected:
+            raise TransportError(f"{self.url}: the simulated sensor is disconnected")
+        self._closed = False
+
+    def close(self) -> None:
+        """Idempotent."""
+        self._closed = True

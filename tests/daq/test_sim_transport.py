@@ -1,0 +1,101 @@
+"""``sim://PLACEMENT`` transport on a simulated clock."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from daq.clock import SimulatedClock
+from daq.sim import SimWorld
+from daq.transports import TransportError, open_transport
+from daq.transports.sim import MAX_READ_BYTES, SimTransport
+from daq.wit import commands as cmd
+from daq.wit.codec import Decoder
+
+
+def make() -> tuple[SimulatedClock, SimWorld]:
+    clock = SimulatedClock()
+    w = SimWorld(clock, lambda p, f: np.ones(np.shape(f), dtype=complex), seed=4)
+    w.exciter.set_frequency(2.0)
+    w.exciter.start()
+    return clock, w
+
+
+def test_reads_are_stamped_sized_and_tile_the_stream() -> None:
+    clock, w = make()
+    tr = open_transport("sim://plate", clock, world=w)
+    assert isinstance(tr, SimTransport)
+    assert tr.connected
+    reads = []
+    for step in (0.01, 0.5, 0.002, 1.0):
+        clock.sleep(step)
+        got = tr.read(0.0)
+        assert all(t == clock.now_ns() for t, _ in got)
+        assert all(0 < len(b) <= MAX_READ_BYTES for _, b in got)
+        reads += got
+    assert len(reads) > 4  # the 1 s read came in several buffer-sized pieces
+    dec = Decoder()
+    n = dec.feed(b"".join(b for _, b in reads)).n_samples
+    assert n == pytest.approx(1.512 * 1600, abs=3)
+    assert dec.stats.bytes_skipped == 0
+
+
+def test_read_waits_on_the_clock_when_nothing_is_due() -> None:
+    clock, w = make()
+    tr = open_transport("sim://seat", clock, world=w)
+    tr.read(0.0)
+    t0 = clock.now_ns()
+    got = tr.read(0.1)
+    assert got
+    assert 0 < clock.now_ns() - t0 <= 0.1e9
+
+
+def test_write_goes_to_the_device_and_the_reply_comes_back() -> None:
+    clock, w = make()
+    tr = open_transport("sim://backhead", clock, world=w)
+    clock.sleep(0.1)
+    tr.read(0.0)
+    tr.write(cmd.read_register(cmd.REG_DEVICE_ID))
+    dec = Decoder()
+    dec.expect_read(cmd.REG_DEVICE_ID)
+    replies = dec.feed(b"".join(b for _, b in tr.read(0.0))).replies
+    assert [r.values for r in replies] == [w.devices["backhead"].device_id_registers[:4]]
+    # A second opener of the same URL shares the device.
+    again = open_transport("sim://backhead", clock, world=w)
+    assert isinstance(again, SimTransport)
+    assert isinstance(tr, SimTransport)
+    assert again.device is tr.device
+
+
+def test_host_baud_mismatch_gives_garbage() -> None:
+    clock, w = make()
+    tr = open_transport("sim://seat?baud=115200", clock, world=w)
+    clock.sleep(1.0)
+    dec = Decoder()
+    assert dec.feed(b"".join(b for _, b in tr.read(0.0))).n_samples == 0
+    tr.set_baud(921600)
+    clock.sleep(0.5)
+    assert dec.feed(b"".join(b for _, b in tr.read(0.0))).n_samples > 700
+
+
+def test_disconnect_and_close() -> None:
+    clock, w = make()
+    tr = open_transport("sim://forehead", clock, world=w)
+    w.inject("disconnect", "forehead", duration_s=1.0)
+    assert not tr.connected
+    with pytest.raises(TransportError, match="disconnected"):
+        tr.reopen()
+    clock.sleep(1.5)
+    assert tr.connected
+    tr.close()
+    assert not tr.connected
+    with pytest.raises(TransportError, match="closed"):
+        tr.read(0.0)
+
+
+@pytest.mark.parametrize("url", ["sim://nose", "sim://seat?colour=red",
+                                 "sim://seat?framing=morse", "sim://seat?baud=fast"])
+def test_bad_urls_are_refused_with_a_reason(url: str) -> None:
+    clock, w = make()
+    with pytest.raises(TransportError, match=r"sim://"):
+        open_transport(url, clock, world=w)
