@@ -346,32 +346,33 @@ class Decoder:
     def _run(self, new: NDArray[np.uint8], final: bool) -> Decoded:
         buf = np.concatenate((self._carry, new)) if self._carry.size else new
         sc = _scan(buf, final, self._prev_std)
-        if sc.starts.size:
-            self._prev_std = bool(buf[sc.starts[-1] + 1] in STANDARD_TYPES)
         starts, words, cut = sc.starts, sc.words, sc.cut
-        self.stats.checksum_errors += sc.checksum_errors
         types = buf[starts + 1]
-        frames = Frames(starts + self._base, types, words, self.gyro_full_scale_dps)
-        lens = _FRAME_LEN[types]
-        self.stats.bytes_skipped += int(cut - int(lens.sum()))
         if types.size:
-            counts = np.bincount(types, minlength=256)
-            for t in np.flatnonzero(counts).tolist():
-                self.stats.frames_by_type[t] = self.stats.frames_by_type.get(t, 0) + int(counts[t])
+            self._prev_std = bool(_FRAME_LEN[types[-1]] == STD_LEN)
+        self.stats.checksum_errors += sc.checksum_errors
+        frames = Frames(starts + self._base, types, words, self.gyro_full_scale_dps)
+        counts = np.bincount(types, minlength=256)
+        self.stats.bytes_skipped += int(cut - int(counts @ _FRAME_LEN))
+        by_type = self.stats.frames_by_type
+        for t in np.flatnonzero(counts).tolist():
+            by_type[t] = by_type.get(t, 0) + int(counts[t])
         self._carry = buf[cut:].copy()
         self._base += cut
-        return Decoded(frames, self._samples(types, words), self._replies(frames))
+        has_replies = bool(counts[TYPE_REPLY] or counts[TYPE_REPLY_BLE])
+        replies = self._replies(frames) if has_replies else []
+        return Decoded(frames, self._samples(types, words, counts), replies)
 
     def _samples(
-        self, types: NDArray[np.uint8], w: NDArray[np.int16]
+        self, types: NDArray[np.uint8], w: NDArray[np.int16], counts: NDArray[np.int64]
     ) -> dict[str, NDArray[np.float32]]:
+        has_pkt = bool(counts[TYPE_PACKET])
         is_pkt = types == TYPE_PACKET
         is_acc = types == TYPE_ACC
-        rows = np.flatnonzero(is_acc | is_pkt)
+        rows = np.flatnonzero(is_acc | is_pkt) if has_pkt else np.flatnonzero(is_acc)
         a = np.float32(units.ACC_FULL_SCALE_G / units.RAW_FULL_SCALE)
-        acc = w[rows, :3].astype(np.float32) * a
         out: dict[str, NDArray[np.float32]] = {
-            "ax": acc[:, 0].copy(), "ay": acc[:, 1].copy(), "az": acc[:, 2].copy()
+            name: w[rows, k].astype(np.float32) * a for k, name in enumerate(("ax", "ay", "az"))
         }
         g = self.gyro_full_scale_dps / units.RAW_FULL_SCALE
         d = units.ANGLE_FULL_SCALE_DEG / units.RAW_FULL_SCALE
@@ -381,25 +382,27 @@ class Decoder:
             ("temp", ("temp_c",), TYPE_ACC, -1, units.TEMP_LSB_C),
         )
         for key, names, own_type, pkt_col, scale in fills:
-            own = types == own_type
-            src = np.flatnonzero(own | is_pkt) if pkt_col >= 0 else np.flatnonzero(own)
+            own = is_acc if own_type == TYPE_ACC else types == own_type
+            with_pkt = pkt_col >= 0 and has_pkt
+            src = np.flatnonzero(own | is_pkt) if with_pkt else np.flatnonzero(own)
             if src.size:
                 self._seen.add(key)
             if key not in self._seen:
                 continue
-            if pkt_col >= 0:
-                raw = np.where(own[src, None], w[src, 0:3], w[src, pkt_col : pkt_col + 3])
-            else:
-                raw = w[src, 3:4]
-            vals = np.vstack((self._last[key][None, : len(names)], raw * scale))
-            # Row k of vals (k >= 1) is source frame k-1; row 0 is the state of earlier feeds.
-            rank = np.zeros(types.shape[0], dtype=np.int64)
-            rank[src] = np.arange(1, src.shape[0] + 1)
-            latest = np.maximum.accumulate(rank)[rows] if rows.size else rows
-            filled = vals[latest].astype(np.float32)
-            self._last[key] = vals[-1].copy()
+            # Source frame j is the latest one at or before a row that counts j + 1 sources
+            # up to it; vals[0] holds the state of earlier feeds.
+            latest = np.cumsum(own | is_pkt if with_pkt else own)[rows]
+            col0 = 0 if pkt_col >= 0 else 3
+            last = self._last[key]
             for k, name in enumerate(names):
-                out[name] = np.ascontiguousarray(filled[:, k])
+                raw = w[src, col0 + k]  # 1-D gathers per column: far cheaper than 2-D ones
+                if with_pkt:
+                    raw = np.where(own[src], raw, w[src, pkt_col + k])
+                vals = np.empty(src.shape[0] + 1)
+                vals[0] = last[k]
+                vals[1:] = raw * scale
+                out[name] = vals[latest].astype(np.float32)
+                last[k] = vals[-1]
         return {k: out[k] for k in SAMPLE_UNITS if k in out}
 
     def _replies(self, frames: Frames) -> list[RegisterReply]:
@@ -416,13 +419,6 @@ class Decoder:
         return replies
 
 
-def _rank_of(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
-    """Position of each True element among the True elements (undefined elsewhere)."""
-    rank = np.empty(mask.shape[0], dtype=np.int64)
-    rank[mask] = np.arange(int(np.count_nonzero(mask)))
-    return rank
-
-
 @dataclass
 class _Scan:
     starts: NDArray[np.int64]  #: sorted starts of the accepted frames
@@ -431,115 +427,323 @@ class _Scan:
     checksum_errors: int  #: failed standard candidates before ``cut`` outside any frame
 
 
-def _rows(buf: NDArray[np.uint8], starts: NDArray[np.int64], length: int) -> NDArray[np.uint8]:
-    """The ``length`` bytes at each of ``starts``, shape (N, length)."""
-    n = buf.shape[0]
-    if n < length or starts.size == 0:
-        return np.zeros((0, length), dtype=np.uint8)
-    # One overlapping record per byte offset: gathering records is a plain memcpy per row,
-    # several times faster than 2-D fancy indexing of a sliding window.
-    buf = np.ascontiguousarray(buf)
-    records = np.ndarray(shape=(n - length + 1,), dtype=f"V{length}", buffer=buf, strides=(1,))
-    rows: NDArray[np.uint8] = records[starts].view(np.uint8).reshape(-1, length)
-    return rows
+def _strided(buf: NDArray[np.uint8], dtype: str, offset: int, size: int) -> NDArray[np.void]:
+    """One ``dtype`` item starting at every byte ``offset + i`` of ``buf``, i < n - size + 1.
+
+    Gathering items of such an overlapping view is one small memcpy per item: far cheaper
+    than 2-D fancy indexing of a sliding window.
+    """
+    n = max(int(buf.shape[0]) - size + 1, 0)
+    view: NDArray[np.void] = np.ndarray(
+        shape=(n,), dtype=dtype, buffer=buf, offset=offset if n else 0, strides=(1,)
+    )
+    return view
+
+
+# Byte-lane masks for summing the eight payload bytes of a frame held in one uint64.
+_LANES8 = np.uint64(0x00FF00FF00FF00FF)
+_SUM16 = np.uint64(0x0001000100010001)
+
+
+def _sum_byte(payload: NDArray[np.uint64], type_byte: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """SUM byte of standard frames from their payloads (one uint64 each) and TYPE bytes."""
+    # Add byte pairs into four 16-bit lanes (<= 510 each), then all lanes into the top lane
+    # with one multiply: the sum of the eight payload bytes, without carries between lanes.
+    pairs = (payload & _LANES8) + ((payload >> np.uint64(8)) & _LANES8)
+    total = (pairs * _SUM16) >> np.uint64(48)
+    total += type_byte
+    total += np.uint64(HEADER)
+    out: NDArray[np.uint8] = total.astype(np.uint8)
+    return out
+
+
+def _checksum_ok(
+    buf: NDArray[np.uint8], s: NDArray[np.int64]
+) -> tuple[NDArray[np.bool_], NDArray[np.uint64]]:
+    """SUM check of standard candidates at ``s``, and their payloads as one uint64 each."""
+    payload: NDArray[np.uint64] = _strided(buf, "<u8", 2, STD_LEN)[s].view(np.uint64)
+    ok: NDArray[np.bool_] = _sum_byte(payload, buf[s + 1]) == buf[s + 10]
+    return ok, payload
+
+
+def _packet_ok(buf: NDArray[np.uint8], p: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Range checks of 20-byte candidates at ``p`` (they carry no checksum)."""
+    rp = _strided(buf, f"V{PKT_LEN}", 0, PKT_LEN)[p].view(np.uint8).reshape(-1, PKT_LEN)
+    # Acceleration and roll/yaw fill the whole int16 range, so the checks left are
+    # |pitch| <= 90 deg for 0x61 and a register address below 0x100 for 0x71.
+    pitch = rp[:, 16].astype(np.int32) | (rp[:, 17].astype(np.int8).astype(np.int32) << 8)
+    ok: NDArray[np.bool_] = np.where(
+        rp[:, 1] == TYPE_PACKET, np.abs(pitch) <= _PITCH_LIMIT_RAW, rp[:, 3] == 0
+    )
+    return ok
+
+
+@dataclass
+class _Clusters:
+    """Valid candidates that overlap others, kept compact: only these need resolving.
+
+    ``idx`` indexes the valid candidates around every overlap (sorted); ``first`` tells which
+    of them opens a cluster; ``multi`` which of them belong to a cluster of two or more.
+    """
+
+    idx: NDArray[np.int64]
+    first: NDArray[np.bool_]
+    multi: NDArray[np.bool_]  #: over all valid candidates
+
+    @classmethod
+    def find(cls, vs: NDArray[np.int64], es: NDArray[np.int64]) -> _Clusters | None:
+        """Clusters of the valid candidates starting at ``vs`` and ending at ``es``."""
+        # Any overlap shows between neighbours (if i overlaps j > i, so does i + 1), and a
+        # frame spans at most PKT_LEN positions, so clusters lie within PKT_LEN candidates
+        # of a neighbour overlap: the clean stretches between them are never looked at.
+        ov = np.flatnonzero(vs[1:] < es[:-1])
+        if not ov.size:
+            return None
+        win = (ov[:, None] + np.arange(-PKT_LEN, PKT_LEN + 2)).ravel()
+        idx = np.unique(win[(win >= 0) & (win < vs.shape[0])])
+        runmax = np.maximum.accumulate(es[idx])
+        first = np.concatenate(([True], vs[idx[1:]] >= runmax[:-1]))
+        in_multi = ~first
+        in_multi[:-1] |= ~first[1:]
+        multi = np.zeros(vs.shape[0], dtype=bool)
+        multi[idx[in_multi]] = True
+        return cls(idx, first, multi)
+
+    def start_of(self, i: int) -> int:
+        """Index of the first candidate of the cluster holding candidate ``i``."""
+        if not self.multi[i]:
+            return i
+        k = int(np.searchsorted(self.idx, i))
+        return int(self.idx[np.flatnonzero(self.first[: k + 1])[-1]])
+
+
+def _last_true_before(mask: NDArray[np.bool_], i: int) -> int:
+    """Largest j < i with mask[j], or -1; looks back in growing windows (usually one)."""
+    hi, step = i, 64
+    while hi > 0:
+        lo = max(0, hi - step)
+        hits = np.flatnonzero(mask[lo:hi])
+        if hits.size:
+            return lo + int(hits[-1])
+        hi, step = lo, step * 4
+    return -1
+
+
+_MIN_RUN = 8  # frames: a shorter lattice is not worth leaving the careful path for
+_WINDOW = 2048  # bytes of careful scanning before trying the lattice again
+
+
+def _is_type_of(t: NDArray[np.uint8], length: int) -> NDArray[np.bool_]:
+    """Whether each TYPE byte is a known type of frames ``length`` bytes long."""
+    if length == STD_LEN:
+        ok: NDArray[np.bool_] = ((t - np.uint8(TYPE_TIME)) <= TYPE_GSA - TYPE_TIME) | (
+            t == TYPE_REPLY
+        )
+        return ok
+    ok = (t == TYPE_PACKET) | (t == TYPE_REPLY_BLE)
+    return ok
+
+
+def _lattice_ok(buf: NDArray[np.uint8], pos: int, m: int, length: int) -> NDArray[np.bool_]:
+    """Validity of the ``m`` back-to-back frames of ``length`` bytes from ``pos``.
+
+    Strided views of the rows, no gathers: this is the cost of a clean stream.
+    """
+    rows = buf[pos : pos + m * length].reshape(m, length)
+    ok: NDArray[np.bool_] = (rows[:, 0] == HEADER) & _is_type_of(rows[:, 1], length)
+    if length == STD_LEN:
+        payload: NDArray[np.uint64] = np.ndarray(
+            shape=(m,), dtype="<u8", buffer=buf, offset=pos + 2, strides=(length,)
+        )
+        ok &= _sum_byte(payload, rows[:, 1]) == rows[:, 10]
+    else:
+        pitch = rows[:, 16].astype(np.int32) | (rows[:, 17].view(np.int8).astype(np.int32) << 8)
+        in_range: NDArray[np.bool_] = np.where(
+            rows[:, 1] == TYPE_PACKET, np.abs(pitch) <= _PITCH_LIMIT_RAW, rows[:, 3] == 0
+        )
+        ok &= in_range
+    return ok
+
+
+def _lattice_run(buf: NDArray[np.uint8], pos: int, length: int) -> int:
+    """Number of valid back-to-back frames from ``pos``, checked in growing blocks."""
+    total, block = 0, 256
+    avail = (int(buf.shape[0]) - pos) // length
+    while total < avail:
+        m = min(block, avail - total)
+        ok = _lattice_ok(buf, pos + total * length, m, length)
+        if not ok.all():
+            return total + int(np.argmin(ok))
+        total, block = total + m, block * 4
+    return total
+
+
+@dataclass
+class _Found:
+    """Valid candidates of a stretch of the buffer, and its standard ones that failed SUM."""
+
+    starts: NDArray[np.int64]
+    lens: NDArray[np.int64]
+    bad_sum: NDArray[np.int64]
+
+
+def _careful(buf: NDArray[np.uint8], hdr: NDArray[np.int64]) -> _Found:
+    """Validate the 0x55 positions ``hdr`` one by one (by gathers)."""
+    n = int(buf.shape[0])
+    hdr = hdr[hdr < n - 1]
+    flen = _FRAME_LEN[buf[hdr + 1]]
+    keep = (flen > 0) & (hdr + flen <= n)
+    cand, clen = hdr[keep], flen[keep]
+    std = clen == STD_LEN
+    s = cand[std]
+    sum_ok, _ = _checksum_ok(buf, s)
+    valid = np.empty(cand.shape[0], dtype=bool)
+    valid[std] = sum_ok
+    valid[~std] = _packet_ok(buf, cand[~std])
+    return _Found(cand[valid], clen[valid], s[~sum_ok])
+
+
+def _find(buf: NDArray[np.uint8]) -> _Found:
+    """Every valid complete candidate in ``buf``, found stretch by stretch.
+
+    Candidates are defined by position alone, so splitting the buffer into stretches finds
+    exactly the same set: lattice stretches (clean frames back to back) are validated with
+    strided views, and only the 0x55 bytes inside their payloads, and the broken stretches,
+    take the careful path.
+    """
+    n = int(buf.shape[0])
+    parts: list[_Found] = []
+    pos = 0
+    while pos < n - 1:
+        length = int(_FRAME_LEN[buf[pos + 1]]) if buf[pos] == HEADER else 0
+        run = _lattice_run(buf, pos, length) if length else 0
+        if run >= _MIN_RUN:
+            end = pos + run * length
+            body = buf[pos:end].reshape(run, length)[:, 1:]
+            inner = np.flatnonzero(body == HEADER)
+            inner = pos + (inner // (length - 1)) * length + inner % (length - 1) + 1
+            lattice = np.arange(pos, end, length, dtype=np.int64)
+            f = _careful(buf, inner)
+            if f.starts.size:
+                at = np.searchsorted(lattice, f.starts)
+                f.lens = np.insert(np.full(run, length, dtype=np.int64), at, f.lens)
+                f.starts = np.insert(lattice, at, f.starts)
+            else:
+                f.starts, f.lens = lattice, np.full(run, length, dtype=np.int64)
+            parts.append(f)
+            pos = end
+            continue
+        end = min(n, pos + _WINDOW)
+        hdr = pos + np.flatnonzero(buf[pos:end] == HEADER)
+        f = _careful(buf, hdr)
+        # Go back to the lattice at the first valid frame after the break that starts one.
+        for h in f.starts[f.starts > pos][:8].tolist():
+            ln = int(_FRAME_LEN[buf[h + 1]])
+            if h + _MIN_RUN * ln <= n and _lattice_ok(buf, h, _MIN_RUN, ln).all():
+                end = h
+                keep = f.starts < h
+                f = _Found(f.starts[keep], f.lens[keep], f.bad_sum[f.bad_sum < h])
+                break
+        parts.append(f)
+        pos = end
+    if len(parts) == 1:
+        return parts[0]
+    if not parts:
+        empty = np.zeros(0, dtype=np.int64)
+        return _Found(empty, empty, empty)
+    return _Found(
+        np.concatenate([p.starts for p in parts]),
+        np.concatenate([p.lens for p in parts]),
+        np.concatenate([p.bad_sum for p in parts]),
+    )
 
 
 def _scan(buf: NDArray[np.uint8], final: bool, prev_std: bool | None) -> _Scan:
-    """Find and validate candidate frames in ``buf`` and pick the frames (see module doc)."""
+    """Find and validate candidate frames in ``buf`` and pick the frames (see module doc).
+
+    The clean case (frames back to back, no valid candidates overlapping) costs a few
+    vectorised passes; the cluster rules run only on the few candidates around overlaps.
+    """
+    buf = np.ascontiguousarray(buf)
     n = int(buf.shape[0])
-    hdr = np.flatnonzero(buf[:-1] == HEADER)
-    flen = _FRAME_LEN[buf[hdr + 1]]
-    known = flen > 0
-    hdr, flen = hdr[known], flen[known]
-    complete = hdr + flen <= n
     cut = n
     if not final and n:
         if buf[n - 1] == HEADER:
             cut = n - 1  # the TYPE byte has not arrived yet
-        if not complete.all():
-            cut = min(cut, int(hdr[~complete][0]))
-    cand, clen = hdr[complete], flen[complete]
+        # Only the last PKT_LEN bytes can hold a candidate that runs past the end.
+        lo = max(0, n - PKT_LEN)
+        th = lo + np.flatnonzero(buf[lo : n - 1] == HEADER)
+        tl = _FRAME_LEN[buf[th + 1]]
+        short = th[(tl > 0) & (th + tl > n)]
+        if short.size:
+            cut = min(cut, int(short[0]))
+    found = _find(buf)
+    vs, es = found.starts, found.starts + found.lens
 
-    valid = np.zeros(cand.shape[0], dtype=bool)
-    std = clen == STD_LEN
-    s = cand[std]
-    rs = _rows(buf, s, STD_LEN)
-    total = rs[:, 0].copy()
-    for k in range(1, 10):
-        total += rs[:, k]  # uint8 wraps: the sum mod 256, exactly what SUM is
-    sum_ok = total == rs[:, 10]
-    valid[std] = sum_ok
-    pkt = ~std
-    p = cand[pkt]
-    rp = _rows(buf, p, PKT_LEN)
-    wp = np.ascontiguousarray(rp[:, 2:]).view("<i2")
-    if p.size:
-        # Acceleration and roll/yaw fill the whole int16 range, so the checks left are
-        # |pitch| <= 90 deg for 0x61 and a register address below 0x100 for 0x71.
-        is61 = rp[:, 1] == TYPE_PACKET
-        pitch_ok = np.abs(wp[:, 7].astype(np.int32)) <= _PITCH_LIMIT_RAW
-        valid[pkt] = np.where(is61, pitch_ok, rp[:, 3] == 0)
+    cl = _Clusters.find(vs, es)
+    if not final:
+        while True:
+            # An overlap with undecided bytes, or an anchor not yet known, must wait. Only
+            # frames starting within PKT_LEN of the cut can reach it.
+            lo = int(np.searchsorted(vs, cut - PKT_LEN))
+            hi = int(np.searchsorted(vs, cut))
+            tail = es[lo:hi]
+            bad = tail > cut
+            if cl is not None:
+                bad |= cl.multi[lo:hi] & (tail >= cut)
+            if not bad.any():
+                break
+            first = lo + int(np.flatnonzero(bad)[0])
+            cut = int(vs[cl.start_of(first) if cl is not None else first])
+    n_live = int(np.searchsorted(vs, cut))
+    starts, ends = vs[:n_live], es[:n_live]
+    if cl is not None:
+        accepted = ~cl.multi[:n_live]
+        _resolve_clusters(vs, es, cl, n_live, n, final, prev_std, accepted)
+        starts, ends = starts[accepted], ends[accepted]
 
-    vi = np.flatnonzero(valid)
-    vs, es = cand[vi], cand[vi] + clen[vi]
-    accepted = np.zeros(vs.shape[0], dtype=bool)
-    if vs.size:
-        runmax = np.maximum.accumulate(es)
-        new_cluster = np.concatenate(([True], vs[1:] >= runmax[:-1]))
-        multi = np.zeros(vs.shape[0], dtype=bool)
-        overlap = np.flatnonzero(~new_cluster)
-        multi[overlap] = True
-        multi[overlap - 1] = True
-        if not final:
-            while True:
-                # An overlap with undecided bytes, or an anchor not yet known, must wait.
-                bad = (vs < cut) & ((es > cut) | (multi & (es >= cut)))
-                if not bad.any():
-                    break
-                first = int(np.flatnonzero(bad)[0])
-                cut = int(vs[np.flatnonzero(new_cluster[: first + 1])[-1]])
-        live = vs < cut
-        accepted = live & ~multi
-        todo = live & multi
-        if todo.any():
-            _resolve_clusters(vs, es, std[vi], new_cluster, todo, n, final, prev_std, accepted)
-    acc = vi[accepted]
-    starts = cand[acc]
-    # 12 words per row so that a standard payload is one aligned uint64 store.
-    wbuf = np.zeros((acc.shape[0], 12), dtype=np.int16)
-    acc_std = std[acc]
-    n_std = int(np.count_nonzero(acc_std))
-    if n_std:
-        payload = np.ascontiguousarray(rs[:, 2:10]).view(np.uint64)[:, 0]
-        rank = _rank_of(std)[acc[acc_std]]
-        dst = wbuf.view(np.uint64)[:, 0]
-        if n_std == acc.shape[0]:
-            dst[:] = payload[rank]
-        else:
-            dst[acc_std] = payload[rank]
-    if n_std < acc.shape[0]:
-        rank = _rank_of(pkt)[acc[~acc_std]]
-        if n_std == 0:
-            wbuf[:, :_N_WORDS] = wp[rank]
-        else:
-            wbuf[np.flatnonzero(~acc_std), :_N_WORDS] = wp[rank]
-    words = wbuf[:, :_N_WORDS]
+    words = _words(buf, starts, ends - starts)
 
-    bad_pos = s[~sum_ok]
-    bad_pos = bad_pos[bad_pos < cut]
+    bad_pos = found.bad_sum[found.bad_sum < cut]
     if bad_pos.size and starts.size:
         k = np.searchsorted(starts, bad_pos, side="right") - 1
-        covered = (k >= 0) & (bad_pos < es[accepted][np.maximum(k, 0)])
+        covered = (k >= 0) & (bad_pos < ends[np.maximum(k, 0)])
         bad_pos = bad_pos[~covered]
-    return _Scan(starts.astype(np.int64), words, cut, int(bad_pos.size))
+    return _Scan(starts.astype(np.int64, copy=False), words, cut, int(bad_pos.size))
+
+
+def _words(
+    buf: NDArray[np.uint8], starts: NDArray[np.int64], lens: NDArray[np.int64]
+) -> NDArray[np.int16]:
+    """(N, 9) int16 payload words of the accepted frames (standard frames fill 4)."""
+    # 12 words per row so that a standard payload is one aligned uint64 store.
+    wbuf = np.zeros((starts.shape[0], 12), dtype=np.int16)
+    is_std = lens == STD_LEN
+    n_std = int(np.count_nonzero(is_std))
+    payload = _strided(buf, "<u8", 2, STD_LEN)
+    dst = wbuf.view(np.uint64)[:, 0]
+    if n_std == starts.shape[0]:
+        if n_std > 1 and int(starts[-1] - starts[0]) == (n_std - 1) * STD_LEN:
+            # Accepted frames never overlap, so 11 bytes apart on average means back to back:
+            # one strided copy instead of a gather.
+            dst[:] = np.ndarray(shape=(n_std,), dtype="<u8", buffer=buf,
+                                offset=int(starts[0]) + 2, strides=(STD_LEN,))
+        else:
+            dst[:] = payload[starts].view(np.uint64)
+    else:
+        if n_std:
+            dst[is_std] = payload[starts[is_std]].view(np.uint64)
+        rp = _strided(buf, f"V{PKT_LEN - 2}", 2, PKT_LEN)[starts[~is_std]]
+        wbuf[~is_std, :_N_WORDS] = rp.view("<i2").reshape(-1, _N_WORDS)
+    words: NDArray[np.int16] = wbuf[:, :_N_WORDS]
+    return words
 
 
 def _resolve_clusters(
     vs: NDArray[np.int64],
     es: NDArray[np.int64],
-    checked: NDArray[np.bool_],
-    new_cluster: NDArray[np.bool_],
-    todo: NDArray[np.bool_],
+    cl: _Clusters,
+    n_live: int,
     n: int,
     final: bool,
     prev_std: bool | None,
@@ -549,24 +753,30 @@ def _resolve_clusters(
 
     Preference, strongest first: the framing of the last accepted frame (a device sends
     one framing), anchored (ends where another valid frame starts), checksummed, earlier.
+    ``accepted`` (over the ``n_live`` candidates before the cut) holds the lone frames on
+    entry and gets the picks.
     """
-    idx_all = np.flatnonzero(todo)
+    in_todo = cl.multi[cl.idx] & (cl.idx < n_live)
+    idx_all = cl.idx[in_todo]
+    if not idx_all.size:
+        return
     e = es[idx_all]
     k = np.minimum(np.searchsorted(vs, e), vs.shape[0] - 1)
     anchored = ((vs[k] == e) | (final & (e == n))).tolist()
-    chk = dict(zip(idx_all.tolist(), checked[idx_all].tolist(), strict=True))
-    singles = np.flatnonzero(accepted)
+    checked = (e - vs[idx_all]) == STD_LEN
+    chk = dict(zip(idx_all.tolist(), checked.tolist(), strict=True))
+    cluster_of = np.cumsum(cl.first)[in_todo]
     last_cluster_pick = -1
-    cluster_of = np.searchsorted(np.flatnonzero(new_cluster), idx_all, side="right")
-    for c in np.unique(cluster_of).tolist():
-        sel = np.flatnonzero(cluster_of == c)
-        idx = idx_all[sel].tolist()
-        j0 = int(np.searchsorted(singles, idx[0])) - 1
-        before = max(int(singles[j0]) if j0 >= 0 else -1, last_cluster_pick)
-        framing = bool(checked[before]) if before >= 0 else prev_std
+    bounds = np.flatnonzero(np.diff(cluster_of)) + 1
+    for sel_arr in np.split(np.arange(idx_all.shape[0]), bounds):
+        sel = sel_arr.tolist()
+        idx = idx_all[sel_arr].tolist()
+        # Picks of earlier clusters are <= last_cluster_pick, so seeing them is harmless.
+        before = max(_last_true_before(accepted, idx[0]), last_cluster_pick)
+        framing = (int(es[before] - vs[before]) == STD_LEN) if before >= 0 else prev_std
         score = {
             i: 4 * (chk[i] == framing) + 2 * anchored[m] + chk[i]
-            for i, m in zip(idx, sel.tolist(), strict=True)
+            for i, m in zip(idx, sel, strict=True)
         }
         claimed = -1
         for j, i in enumerate(idx):

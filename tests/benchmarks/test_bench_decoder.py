@@ -14,6 +14,7 @@ from daq.wit.codec import Decoder, encode_standard
 FLOOR = 50.0
 GOAL = 100.0
 CHUNK = 1 << 20  # the read size of `daq decode`
+REPEATS = 7
 
 
 class PerByteDecoder:
@@ -56,13 +57,22 @@ def _stream(ticks: int) -> bytes:
     return np.stack(rows, axis=1).tobytes()  # 0x51 0x52 0x53 interleaved per tick
 
 
-def _median_s(fn: Callable[[], int], repeats: int) -> tuple[float, int]:
-    times, out = [], 0
+def _interleaved_medians(
+    fns: list[Callable[[], int]], repeats: int
+) -> list[tuple[float, int]]:
+    """Median wall time (s) and last result of each function, repeats taken in turn.
+
+    The machine is shared: taking the repeats of both sides in turn exposes them to the
+    same load, so the ratio holds even when the absolute figures swing.
+    """
+    times: list[list[float]] = [[] for _ in fns]
+    outs = [0] * len(fns)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[k] = fn()
+            times[k].append(time.perf_counter() - t0)
+    return [(statistics.median(t), o) for t, o in zip(times, outs, strict=True)]
 
 
 def test_decoder_throughput_vs_per_byte() -> None:
@@ -82,15 +92,15 @@ def test_decoder_throughput_vs_per_byte() -> None:
             ref.feed(small[i : i + CHUNK])
         return len(ref.frames)
 
-    t_vec, n_vec = _median_s(vectorised, 7)
-    t_ref, n_ref = _median_s(per_byte, 3)
+    (t_vec, n_vec), (t_ref, n_ref) = _interleaved_medians([vectorised, per_byte], REPEATS)
     assert n_vec == 180_000
     assert n_ref == 18_000
     mb_s = len(data) / t_vec / 1e6
     ref_mb_s = len(small) / t_ref / 1e6
     ratio = mb_s / ref_mb_s
     print(
-        f"\ndecoder: {mb_s:.0f} MB/s (median of 7, {CHUNK} B reads); per-byte state machine "
-        f"{ref_mb_s:.2f} MB/s; ratio {ratio:.0f}x (floor {FLOOR:.0f}x, goal {GOAL:.0f}x)"
+        f"\ndecoder: {mb_s:.0f} MB/s ({CHUNK} B reads); per-byte state machine "
+        f"{ref_mb_s:.2f} MB/s (medians of {REPEATS}, interleaved); ratio {ratio:.0f}x "
+        f"(floor {FLOOR:.0f}x, goal {GOAL:.0f}x)"
     )
     assert ratio >= FLOOR
