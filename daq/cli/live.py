@@ -1,9 +1,169 @@
-"""`daq` commands: live (to be filled in)."""
+"""The ``--live*`` options shared by ``daq run`` and ``daq stream``, and the dashboard they open.
+
+Use in a command::
+
+    def run(..., live: LiveFlag = False, live_connect: LiveConnect = None,
+            live_web: LiveWeb = False, live_save: LiveSave = None,
+            live_memory: LiveMemory = "2GiB") -> None:
+        opts = LiveOptions(live, live_connect, live_web, live_save, live_memory)
+        opts.check()                       # bad input -> exit 2, before anything starts
+        dash = open_dashboard(opts, recording_name=..., postures=...)
+        if dash is not None:
+            bus.subscribe(dash, name="live dashboard")
+        ...
+        if dash is not None:
+            dash.close()
+
+This module is part of a composition root, so it may wire ``analysis`` (the lock-in estimator,
+the model curves) into the dashboard; ``daq.live`` itself never imports ``analysis``.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import rerun as rr
 import typer
+from numpy.typing import NDArray
+
+from daq.live import Dashboard, Estimator, ModelCurves, SinkSpec, open_sinks
+from daq.live.sinks import parse_grpc_url
+
+LiveFlag = Annotated[bool, typer.Option(
+    "--live", help="Spawn the Rerun viewer and stream the session to it.")]
+LiveConnect = Annotated[str | None, typer.Option(
+    "--live-connect", metavar="URL",
+    help="Stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.")]
+LiveWeb = Annotated[bool, typer.Option(
+    "--live-web", help="Serve the Rerun web viewer on 127.0.0.1 and print its address.")]
+LiveSave = Annotated[Path | None, typer.Option(
+    "--live-save", metavar="FILE.rrd", help="Also write the live stream to this .rrd file.")]
+LiveMemory = Annotated[str, typer.Option(
+    "--live-memory-limit", metavar="SIZE",
+    help="Viewer memory limit (e.g. 2GiB or 25%); the oldest data is dropped beyond it.")]
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """The ``--live*`` options of one command."""
+
+    live: bool = False
+    connect: str | None = None
+    web: bool = False
+    save: Path | None = None
+    memory_limit: str = "2GiB"
+
+    @property
+    def enabled(self) -> bool:
+        """True when any live sink was asked for."""
+        return self.live or self.web or self.connect is not None or self.save is not None
+
+    def check(self) -> None:
+        """Reject bad option values with a one-line message (typer exits with code 2)."""
+        if self.connect is not None:
+            try:
+                parse_grpc_url(self.connect)
+            except ValueError as exc:
+                raise typer.BadParameter(str(exc), param_hint="--live-connect") from None
+        if self.save is not None:
+            if self.save.suffix != ".rrd":
+                raise typer.BadParameter(f"{self.save} must end in .rrd", param_hint="--live-save")
+            if self.save.is_dir():
+                raise typer.BadParameter(f"{self.save} is a directory", param_hint="--live-save")
+        limit = self.memory_limit.strip()
+        if not limit or not limit[0].isdigit():
+            raise typer.BadParameter(f"{self.memory_limit!r} is not a size like 2GiB or 25%",
+                                     param_hint="--live-memory-limit")
+
+    def sink_spec(self) -> SinkSpec:
+        """The sinks these options ask for."""
+        return SinkSpec(spawn=self.live, connect_url=self.connect, web=self.web,
+                        save_path=self.save, memory_limit=self.memory_limit)
+
+
+def lockin_estimator() -> Estimator:
+    """``estimate(seat, head, t_s, f_hz) -> complex``: head/seat lock-in ratio at ``f_hz``."""
+    from analysis.signals import lockin_complex
+
+    def estimate(seat: NDArray[np.float64], head: NDArray[np.float64], t_s: NDArray[np.float64],
+                 f_hz: float) -> complex:
+        s = lockin_complex(seat, t_s, f_hz)
+        return complex(lockin_complex(head, t_s, f_hz) / s) if abs(s) > 0 else complex("nan")
+
+    return estimate
+
+
+def model_curves(
+    transmissibility: Callable[[str, NDArray[np.float64]], NDArray[np.complex128]],
+    postures: Iterable[str],
+    freqs_hz: Sequence[float] | NDArray[np.float64] | None = None,
+) -> ModelCurves:
+    """posture -> (freqs_hz, |STHT|) from a model ``transmissibility(posture, freqs_hz)``."""
+    grid = freqs_hz if freqs_hz is not None else np.arange(1.0, 5.01, 0.5)
+    f = np.asarray(grid, dtype=np.float64)
+    return {p: (f, np.abs(transmissibility(p, f))) for p in postures}
+
+
+def nominal_model_curves(postures: Iterable[str]) -> ModelCurves:
+    """Model curves of the nominal subject (``analysis.model``), or {} if it is unavailable."""
+    try:
+        from analysis.model import head_transmissibility, nominal_parameters
+    except ImportError:
+        return {}
+    return model_curves(head_transmissibility(nominal_parameters()), postures)
+
+
+def open_dashboard(
+    opts: LiveOptions,
+    *,
+    application_id: str = "wbv-daq",
+    recording_name: str | None = None,
+    postures: Sequence[str] = (),
+    estimate: Estimator | None = None,
+    curves: ModelCurves | None = None,
+    echo: Callable[[str], Any] = typer.echo,
+) -> Dashboard | None:
+    """Open the sinks ``opts`` asks for and a dashboard logging to them; None if none.
+
+    ``estimate`` defaults to the lock-in ratio and ``curves`` to the nominal model's. Sinks
+    that cannot be reached are reported with ``echo`` and left out: the session goes on.
+    """
+    if not opts.enabled:
+        return None
+    opened = open_sinks(opts.sink_spec())
+    for msg in opened.warnings:
+        echo(f"warning: {msg}")
+    if not opened.sinks:
+        return None
+    try:
+        rec = rr.RecordingStream(application_id)
+        rec.set_sinks(*opened.sinks)
+        if recording_name:
+            rec.send_recording_name(recording_name)
+    except Exception as exc:  # the session must start even if rerun cannot
+        echo(f"warning: live dashboard not started: {exc}")
+        opened.close()
+        return None
+    if opened.web_url is not None:
+        echo(f"live web viewer: {opened.web_url}")
+    dash = Dashboard(
+        rec,
+        estimate=estimate if estimate is not None else lockin_estimator(),
+        model_curves=curves if curves is not None else nominal_model_curves(postures),
+        postures=postures,
+        on_close=opened.close,
+        viewer_lost=lambda: opened.lost,
+        stop_when_lost=opened.viewers_only,
+    )
+    opened.watch()
+    for msg in dash.warnings:
+        echo(f"warning: {msg}")
+    return dash
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """No command of its own: ``daq run`` and ``daq stream`` take the ``--live*`` options."""

@@ -1,0 +1,115 @@
+"""After-the-fact export: a small synthetic session file written to .rrd and read back."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.rerun_export import ExportResults, TrialEstimate, export_session
+from daq.session import SessionWriter, open_session
+from daq.stream import PLACEMENTS
+from tests.daq.test_live import TRIALS, blueprint_origins, fit_amplitude, read_rrd, synth_stream
+
+
+@pytest.fixture(scope="module")
+def session_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("session") / "s.mcap"
+    writer = SessionWriter(path, fsync=False)
+    writer.add_metadata("session", {"id": "synthetic-1", "operator": "test"})
+    for item in synth_stream(TRIALS, hold_s=4.0):
+        writer(item)
+    writer.close()
+    return path
+
+
+def hand_results() -> ExportResults:
+    trials = [
+        TrialEstimate("t000", "a0", 2.0, 1, "completed",
+                      {"lockin/forehead": 1.41, "h1/forehead": 1.39}),
+        TrialEstimate("t001", "a1", 3.0, 1, "completed", {"lockin/forehead": 0.91}),
+    ]
+    curves = pd.DataFrame([
+        ("a0", 2.0, "lockin", "forehead", 1.41, 0.0, 1),
+        ("a0", 2.0, "lockin", "backhead", 0.81, 0.0, 1),
+        ("a1", 3.0, "lockin", "forehead", 0.91, 0.0, 1),
+    ], columns=["posture", "frequency_hz", "estimator", "location", "stht_mean", "stht_sd", "n"])
+    return ExportResults(trials, curves, {"a0": (np.array([1.0, 3.0]), np.array([1.0, 2.0]))})
+
+
+def test_export_roundtrip(session_path: Path, tmp_path: Path) -> None:
+    session = open_session(session_path)
+    out = tmp_path / "view" / "s.rrd"
+    summary = export_session(session, hand_results(), out)
+    assert summary.trials == 2
+    assert summary.estimates == 3
+    assert summary.curves == 3
+    assert summary.samples == sum(len(session.samples(p).t_ns) for p in PLACEMENTS)
+    rrd = read_rrd(out)
+
+    # full rate: every sample of the session, in g, on the session clock
+    seat = session.samples("seat")
+    t, acc = rrd.column("/signals/seat/acc", "Scalars:scalars")
+    assert len(t) == len(seat.t_ns)
+    assert np.allclose(t, seat.t_ns * 1e-9)
+    assert np.allclose(np.array(acc)[:, 2], seat.columns["az"], atol=1e-6)
+    tv, vert = rrd.column("/signals/forehead/vertical", "Scalars:scalars")
+    hold = (tv > 3.5) & (tv < 7.0)  # trial 0: hold 3.0-7.0 s
+    assert fit_amplitude(np.array(vert)[hold], tv[hold], 2.0) == pytest.approx(1.5 * 1.40, rel=0.03)
+
+    # trials as annotated ranges, events as a log
+    ts, states = rrd.column("/trials/state", "StateChange:state")
+    assert states[:4] == ["a0 2 Hz #1 · completed", "a0 2 Hz #1 · hold", "a0 2 Hz #1 · after hold",
+                          "between trials"]
+    assert ts[1] == pytest.approx(3.0)
+    assert ts[2] == pytest.approx(7.0)
+    _, texts = rrd.column("/events", "TextLog:text")
+    assert texts[0] == "prompt a0 2 Hz #1"
+    assert texts[-1] == "note — all done"
+
+    # per-trial estimates at the end of each hold
+    te, vals = rrd.column("/estimates/lockin/forehead", "Scalars:scalars")
+    assert vals == [1.41, 0.91]
+    assert te.tolist() == pytest.approx([7.0, 14.5])
+    _, h1 = rrd.column("/estimates/h1/forehead", "Scalars:scalars")
+    assert h1 == [1.39]
+
+    # curves and the model beside them
+    bars = rrd.static_value("/curves/lockin/a0/forehead", "BarChart:values")
+    assert bars["buffer"] == [1.41]
+    model = rrd.static_value("/curves/lockin/a0/model", "BarChart:values")
+    assert model["buffer"] == pytest.approx([1.5])
+    assert "| a0 | 2 | lockin | backhead | 0.810 |" in rrd.static_value("/curves/table",
+                                                                       "TextDocument:text")
+    assert {"/signals/seat/vertical", "/trials", "/estimates", "/curves/lockin/a0",
+            "/curves/lockin/a1", "/events"} <= blueprint_origins(out)
+
+
+def test_export_of_the_real_session_analysis(session_path: Path, tmp_path: Path) -> None:
+    from analysis.trials import analyze_session
+
+    an = analyze_session(str(session_path))
+    out = tmp_path / "an.rrd"
+    summary = export_session(open_session(session_path), an, out)
+    assert summary.trials == 2
+    assert summary.estimates > 0
+    rrd = read_rrd(out, "/estimates/**")
+    _, vals = rrd.column("/estimates/lockin/forehead", "Scalars:scalars")
+    assert vals == pytest.approx([tr.gain_forehead for tr in TRIALS], rel=0.02)
+
+
+def test_model_curve_comes_from_the_analysis_when_not_given(
+    session_path: Path, tmp_path: Path
+) -> None:
+    from analysis.model import nominal_parameters
+    from analysis.model.response import stht
+    from analysis.trials import analyze_session
+
+    an = analyze_session(str(session_path))
+    out = tmp_path / "m.rrd"
+    export_session(open_session(session_path), an, out)
+    model = read_rrd(out, "/curves/**").static_value("/curves/lockin/a0/model", "BarChart:values")
+    expected = float(np.abs(stht(nominal_parameters(), "a0", np.array([2.0])))[0])
+    assert model["buffer"] == pytest.approx([expected], rel=1e-3)
