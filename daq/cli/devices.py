@@ -1,9 +1,357 @@
-"""`daq` commands: devices (to be filled in)."""
+"""`daq` commands for devices: ports, probe, config, stream."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
+
 import typer
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from daq.clock import Clock, SimulatedClock, SystemClock
+from daq.rig import RigError, Sensor, gravity_direction
+from daq.stream import Health
+from daq.transports import Transport, TransportError, open_transport
+from daq.wit import Decoder, framing_of
+from daq.wit import commands as cmd
+
+#: bauds tried by ``daq probe``, most likely first (the study's speeds, then the factory one)
+PROBE_BAUDS = (921600, 460800, 230400, 115200, 9600, 57600, 38400, 19200, 4800)
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def _clock(fast: bool) -> Clock:
+    return SimulatedClock() if fast else SystemClock()
+
+
+def _open(url: str, clock: Clock) -> Transport:
+    """Open ``url``; a ``sim://`` URL gets a simulated world of its own."""
+    world = None
+    if url.startswith("sim://"):
+        from daq.sim import SimWorld
+
+        world = SimWorld(clock)
+    return open_transport(url, clock, world=world)
+
+
+def _collect(transport: Transport, clock: Clock, seconds: float) -> bytes:
+    end = clock.now_ns() + int(seconds * 1e9)
+    out = bytearray()
+    while clock.now_ns() < end and transport.connected:
+        for _, data in transport.read(0.05):
+            out += data
+    return bytes(out)
+
+
+@dataclass
+class ProbeResult:
+    """What ``daq probe`` found out about one device."""
+
+    url: str
+    baud: int | None = None
+    framing: str | None = None
+    registers: dict[str, str] = field(default_factory=dict)
+    configured_hz: float | None = None
+    delivered_hz: float = 0.0
+    problems: list[str] = field(default_factory=list)
+
+
+def _looks_valid(data: bytes) -> bool:
+    dec = Decoder()
+    dec.feed(data)
+    good = dec.stats.bytes_seen - dec.stats.bytes_skipped
+    return dec.stats.frames >= 5 and good >= 0.5 * max(1, dec.stats.bytes_seen)
+
+
+def probe(url: str, clock: Clock, seconds: float = 3.0) -> ProbeResult:
+    """Find baud and framing, read the main registers, measure the delivered rate (Hz)."""
+    res = ProbeResult(url)
+    transport = _open(url, clock)
+    try:
+        data = _collect(transport, clock, 0.3)
+        if not _looks_valid(data):
+            for baud in PROBE_BAUDS:
+                try:
+                    transport.set_baud(baud)
+                except TransportError:
+                    break  # BLE, replay: no baud to search
+                transport.read(0.0)  # bytes of the previous speed
+                _collect(transport, clock, 0.05)
+                data = _collect(transport, clock, 0.3)
+                if _looks_valid(data):
+                    res.baud = baud
+                    break
+        else:
+            res.baud = getattr(transport, "baud", None) or getattr(transport, "host_baud", None)
+        if not data:
+            res.problems.append(
+                "silent: no bytes at all. Switched on? Asleep (BLE parts sleep when still)? "
+                "Output rate set to off? Right port?"
+            )
+            return res
+        if not _looks_valid(data):
+            res.problems.append(
+                "bytes arrive but no valid WIT frames at any baud rate: not a WIT device, "
+                "or a framing this software does not know"
+            )
+            return res
+        res.framing = framing_of(data)
+        sensor = Sensor("probe", transport, 1.0, clock=clock, auto_reconnect=False)
+        for name, reg in (
+            ("rate code (RRATE)", cmd.REG_RRATE),
+            ("content (RSW)", cmd.REG_RSW),
+            ("bandwidth code", cmd.REG_BANDWIDTH),
+            ("baud code", cmd.REG_BAUD),
+        ):
+            try:
+                v = sensor.read_registers(reg, timeout_s=0.5, tries=2)[0]
+            except TransportError:
+                res.registers[name] = "no answer"
+                continue
+            res.registers[name] = f"0x{v:04X}"
+            if reg == cmd.REG_BAUD and res.baud is None:
+                res.baud = {c: b for b, c in cmd.BAUD_CODES.items()}.get(v)
+            if reg == cmd.REG_RRATE:
+                rates = {c: hz for hz, c in cmd.RRATE_CODES.items()}
+                res.configured_hz = rates.get(v)
+        try:
+            version = sensor.read_registers(cmd.REG_VERSION, timeout_s=0.5, tries=2)[:2]
+            res.registers["version"] = ".".join(f"{v:04X}" for v in version)
+            res.registers["device id"] = sensor.read_device_id()
+        except TransportError:
+            res.registers.setdefault("version", "no answer")
+        if all(v == "no answer" for v in res.registers.values()):
+            res.problems.append(
+                "streams but answers no register read: writes may not reach it (TX wire?)"
+            )
+        meter = Sensor("probe", transport, res.configured_hz or 1.0, clock=clock,
+                       auto_reconnect=False)
+        start = clock.now_ns()
+        while clock.now_ns() - start < seconds * 1e9 and transport.connected:
+            meter.poll(0.05)
+        res.delivered_hz = meter.clock_model.delivered_hz(clock.now_ns())
+        if res.configured_hz and res.delivered_hz < 0.95 * res.configured_hz:
+            res.problems.append(
+                f"delivers {res.delivered_hz:.0f} Hz of the {res.configured_hz:g} Hz configured: "
+                "baud rate too low for the content (use `daq config --baud 921600`)"
+            )
+        return res
+    finally:
+        transport.close()
+
+
+def _parse_content(text: str) -> int:
+    try:
+        return int(text, 0)
+    except ValueError:
+        return cmd.content_rsw(*[t.strip() for t in text.split(",") if t.strip()])
+
+
+def _health_table(sensors: dict[str, Sensor], health: list[Health]) -> Table:
+    table = Table(title="sensor health")
+    for col in ("sensor", "link", "Hz got/set", "bad sums", "drops",
+                "last ax ay az (g)", "gravity", "warning"):
+        table.add_column(col, no_wrap=col != "warning")
+    for h in health:
+        s = sensors[h.placement]
+        v = s.last_values
+        last = " ".join(f"{v.get(a, math.nan):+.3f}" for a in ("ax", "ay", "az"))
+        table.add_row(
+            h.placement,
+            "up" if h.connected else "DOWN",
+            f"{h.delivered_hz:.0f}/{h.configured_hz:g}",
+            str(h.checksum_errors),
+            str(h.suspected_drops),
+            last,
+            s.gravity,
+            h.message or "ok",
+        )
+    return table
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
+
+    @app.command("ports")
+    def ports(
+        ble: bool = typer.Option(False, "--ble", help="Also scan for Bluetooth LE devices."),
+        scan_s: float = typer.Option(5.0, help="BLE scan time, s."),
+    ) -> None:
+        """List serial ports (stable /dev/serial/by-id names first) and, with --ble, BLE devices."""
+        from pathlib import Path
+
+        from serial.tools import list_ports
+
+        by_id = {}
+        for link in sorted(Path("/dev/serial/by-id").glob("*")):
+            by_id[str(link.resolve())] = str(link)
+        found = list(list_ports.comports())
+        if not found:
+            typer.echo("no serial ports found")
+        for p in found:
+            stable = by_id.get(p.device, "")
+            name = f"serial://{stable or p.device}"
+            typer.echo(f"{name}  {p.description or ''}  {p.hwid or ''}".rstrip())
+        if not ble:
+            return
+        try:
+            import asyncio
+
+            from bleak import BleakScanner
+
+            devices = asyncio.run(BleakScanner.discover(timeout=scan_s, return_adv=True))
+        except Exception as exc:
+            raise _fail(f"BLE scan failed: {exc} (is there a Bluetooth adapter?)", 1) from None
+        names: dict[str, int] = {}
+        for dev, _adv in devices.values():
+            names[dev.name or ""] = names.get(dev.name or "", 0) + 1
+        for dev, adv in devices.values():
+            twin = "  (same name as another: tell them apart by address)" if names[
+                dev.name or ""] > 1 else ""
+            typer.echo(f"ble://{dev.address}  {dev.name or '?'}  rssi {adv.rssi} dBm{twin}")
+
+    @app.command("probe")
+    def probe_cmd(
+        url: str = typer.Argument(..., help="serial:///dev/ttyUSB0, ble://ADDR, sim://seat"),
+        seconds: float = typer.Option(3.0, help="How long to measure the delivered rate, s."),
+        fast: bool = typer.Option(False, help="Simulated clock (for sim:// and tests)."),
+    ) -> None:
+        """Find baud and framing, read rate/bandwidth/version/device id, measure the rate."""
+        clock = _clock(fast)
+        try:
+            res = probe(url, clock, seconds)
+        except TransportError as exc:
+            raise _fail(str(exc)) from None
+        typer.echo(f"device:    {url}")
+        typer.echo(f"baud:      {res.baud or 'unknown'}")
+        typer.echo(f"framing:   {res.framing or 'unknown'}")
+        for name, value in res.registers.items():
+            typer.echo(f"{name + ':':<19}{value}")
+        conf = (f"{res.configured_hz:g} Hz" if res.configured_hz else
+                "code outside the documented table (internal rate?): trust the delivered rate")
+        typer.echo(f"configured rate: {conf}")
+        typer.echo(f"delivered rate:  {res.delivered_hz:.1f} Hz")
+        if res.problems:
+            for p in res.problems:
+                typer.echo(f"PROBLEM: {p}")
+            raise typer.Exit(1)
+        typer.echo(f"verdict: OK, {res.framing} frames at {res.baud} baud, "
+                   f"{res.delivered_hz:.0f} Hz delivered")
+
+    @app.command("config")
+    def config_cmd(
+        url: str = typer.Argument(..., help="serial:///dev/ttyUSB0?baud=921600 or sim://seat"),
+        rate: float | None = typer.Option(None, help="Output rate, Hz (RRATE table)."),
+        baud: int | None = typer.Option(None, help="New baud rate."),
+        bandwidth: int | None = typer.Option(None, help="Filter bandwidth, Hz."),
+        content: str | None = typer.Option(
+            None, help="Content: names (acc,gyro,angle) or an RSW mask (0x0E)."),
+        calibrate: bool = typer.Option(False, help="Accelerometer calibration: hold still 5 s."),
+        fast: bool = typer.Option(False, help="Simulated clock (for sim:// and tests)."),
+    ) -> None:
+        """Write settings, save, and verify each by reading it back."""
+        try:
+            rsw = _parse_content(content) if content is not None else None
+            if rate is not None:
+                cmd.set_rate(rate)
+            if baud is not None:
+                cmd.set_baud(baud)
+            if bandwidth is not None:
+                cmd.set_bandwidth(bandwidth)
+            if rsw is not None:
+                cmd.set_content(rsw)
+        except ValueError as exc:
+            raise _fail(str(exc)) from None
+        if rate is None and baud is None and bandwidth is None and rsw is None and not calibrate:
+            raise _fail("nothing to do: give --rate, --baud, --bandwidth, --content or --calibrate")
+        clock = _clock(fast)
+        try:
+            transport = _open(url, clock)
+        except TransportError as exc:
+            raise _fail(str(exc)) from None
+        try:
+            sensor = Sensor("config", transport, 1.0, clock=clock, auto_reconnect=False)
+            checks = sensor.configure(rate_hz=rate, baud=baud, bandwidth_hz=bandwidth, rsw=rsw,
+                                      calibrate_s=5.0 if calibrate else None)
+        except TransportError as exc:
+            raise _fail(str(exc), 1) from None
+        finally:
+            transport.close()
+        bad = 0
+        for c in checks:
+            got = "no answer" if c.read_back is None else f"0x{c.read_back:04X}"
+            status = "ok" if c.ok else "NOT SAVED"
+            bad += not c.ok
+            typer.echo(f"{c.name:<10} wrote 0x{c.wanted:04X}  read back {got:<9}  {status}")
+        if calibrate:
+            typer.echo("calibration: done (saved)")
+        if bad:
+            raise _fail(
+                f"{bad} setting(s) did not stick: unlock window missed, wrong baud, or the part "
+                "does not support the value. Power-cycle and run `daq probe`", 1)
+        if baud is not None:
+            base = url.split("?")[0]
+            typer.echo(f"saved; from now on use {base}?baud={baud}")
+        else:
+            typer.echo("saved and verified")
+
+    @app.command("stream")
+    def stream_cmd(
+        rig: str = typer.Argument("sim", help="Rig file (TOML), sim or sim:SEED."),
+        duration: float | None = typer.Option(None, help="Stop after this many seconds."),
+        fast: bool = typer.Option(False, help="Simulated clock, as fast as possible."),
+    ) -> None:
+        """Live health of every sensor: rates, errors, drops, last values, gravity."""
+        from daq.cli.wiring import make_rig
+
+        clock = _clock(fast)
+        try:
+            the_rig = make_rig(rig, clock)
+        except RigError as exc:
+            raise _fail(str(exc)) from None
+        console = Console()
+        live = console.is_terminal and not fast
+        if not console.is_terminal:
+            console = Console(width=160)
+        start = clock.now_ns()
+        next_report = start + 1_000_000_000
+        health = the_rig.health()
+        try:
+            with Live(_health_table(the_rig.sensors, health), console=console,
+                      auto_refresh=False, transient=False) if live else _Nothing() as view:
+                while duration is None or clock.now_ns() - start < duration * 1e9:
+                    the_rig.poll(0.05)
+                    if clock.now_ns() >= next_report:
+                        next_report += 1_000_000_000
+                        health = the_rig.health()
+                        if view is not None:
+                            view.update(_health_table(the_rig.sensors, health), refresh=True)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            health = the_rig.health() if clock.now_ns() > start else health
+            the_rig.close()
+        if not live:
+            console.print(_health_table(the_rig.sensors, health))
+        for h in health:
+            if h.message:
+                typer.echo(f"WARNING {h.placement}: {h.message}")
+
+
+class _Nothing:
+    """Stands in for ``rich.live.Live`` when output is not a terminal."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+__all__ = ["ProbeResult", "gravity_direction", "probe", "register"]

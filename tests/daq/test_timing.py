@@ -1,0 +1,110 @@
+"""Clock model on jittered, bursty arrivals with a known drop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from daq.timing import ClockModel
+
+
+def arrivals(
+    rate_hz: float,
+    seconds: float,
+    *,
+    drop_at: tuple[int, ...] = (),
+    seed: int = 1,
+    poll_s: float = 0.002,
+    stall_every_s: float = 1.0,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Reads (t_host_ns, n_samples) of a device sending one USB packet per ms.
+
+    Returns the reads and the true generation times of the delivered samples.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(rate_hz * seconds)
+    t_true = (np.arange(n) / rate_hz * 1e9).astype(np.int64) + 5_000_000_000
+    keep = np.ones(n, bool)
+    keep[list(drop_at)] = False
+    # samples leave in 1 ms packets; each packet reaches the host after a random latency
+    packet = (t_true // 1_000_000) + 1
+    latency = rng.exponential(1e6, size=packet.max() + 1) + 200_000
+    arrive = packet * 1_000_000 + latency[packet]
+    # the host polls every poll_s, and now and then stalls for 30 ms (bursty arrivals)
+    polls = np.arange(t_true[0], t_true[-1] + 0.1e9, poll_s * 1e9)
+    stall = (polls % (stall_every_s * 1e9)) < 30e6
+    polls = polls[~stall]
+    read_of = np.searchsorted(polls, arrive[keep])
+    ok = read_of < polls.size
+    read_of = read_of[ok]
+    reads, counts = np.unique(read_of, return_counts=True)
+    t_host = polls[reads].astype(np.int64) + rng.integers(0, 50_000, reads.size)
+    return t_host, counts.astype(np.int64), t_true[keep][ok]
+
+
+def feed(model: ClockModel, t_host: NDArray[np.int64], n: NDArray[np.int64]) -> NDArray[np.int64]:
+    # about 20 polls a second, as the rig does
+    out = []
+    for block in np.array_split(np.arange(t_host.size), max(1, t_host.size // 25)):
+        out.append(model.update(t_host[block], n[block]))
+    return np.concatenate(out)
+
+
+def test_jittered_bursty_arrivals_give_steady_times_and_one_drop() -> None:
+    rate = 1600.0 * (1 + 80e-6)  # the device crystal runs 80 ppm fast
+    t_host, n, t_true = arrivals(rate, 20.0, drop_at=(16_000,))
+    model = ClockModel(1600.0)
+    t = feed(model, t_host, n)
+    assert t.size == t_true.size
+    assert model.suspected_drops == 1
+    assert model.rate_hz == pytest.approx(rate, rel=20e-6)
+    assert np.all(np.diff(t) > 0)
+    err = (t - t_true).astype(np.float64)
+    settled = np.arange(t.size) > 4 * 1600  # after the fit has settled
+    err = err[settled]
+    far_from_drop = np.abs(np.nonzero(settled)[0] - 16_000) > 0.5 * 1600
+    err_ok = err[far_from_drop]
+    # a constant latency offset is unknowable; the scatter around it must be far below a
+    # sample period, although single reads arrive up to 30 ms late
+    assert np.percentile(np.abs(err_ok - np.median(err_ok)), 99) < 0.3e6
+    # and the gap shows in the times: one period more between the samples around the drop
+    gaps = np.diff(t)
+    big = int(np.argmax(gaps))
+    assert abs(big - 16_000) < 0.5 * 1600
+    assert gaps[big] == pytest.approx(2 / rate * 1e9, rel=0.1)
+
+
+def test_no_false_drops_without_loss() -> None:
+    t_host, n, _ = arrivals(1600.0, 20.0, seed=7)
+    model = ClockModel(1600.0)
+    feed(model, t_host, n)
+    assert model.suspected_drops == 0
+    assert model.delivered_hz() == pytest.approx(1600.0, rel=0.01)
+
+
+def test_rate_far_below_configured_is_not_taken_for_drops() -> None:
+    # a part that silently fell back to 200 Hz while 1600 Hz was configured
+    t_host, n, _ = arrivals(200.0, 10.0, seed=3)
+    model = ClockModel(1600.0)
+    feed(model, t_host, n)
+    assert model.rate_hz == pytest.approx(200.0, rel=1e-3)
+    assert model.delivered_hz() == pytest.approx(200.0, rel=0.02)
+    assert model.suspected_drops == 0
+
+
+def test_a_burst_of_lost_frames_counts_each_sample() -> None:
+    lost = tuple(range(9_000, 9_005))
+    t_host, n, _ = arrivals(1600.0, 12.0, drop_at=lost, seed=5)
+    model = ClockModel(1600.0)
+    feed(model, t_host, n)
+    assert model.suspected_drops == 5
+
+
+def test_delivered_rate_falls_when_silent() -> None:
+    t_host, n, _ = arrivals(1600.0, 3.0)
+    model = ClockModel(1600.0)
+    feed(model, t_host, n)
+    assert model.delivered_hz(int(t_host[-1]) + 10_000_000_000) == 0.0
+    with pytest.raises(ValueError, match="positive"):
+        ClockModel(0.0)
