@@ -1,0 +1,88 @@
+"""Seat-to-head transmissibility estimators on one trial's steady window.
+
+``peak_ratio`` is the study's method (kept for comparability); ``lockin`` and ``h1`` are the
+unbiased estimators reported beside it; ``rms_ratio`` is only a cross-check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import signal
+
+from analysis.signals import lockin_complex
+
+#: The estimators, in report order.
+ESTIMATORS: tuple[str, ...] = ("peak_ratio", "lockin", "h1")
+
+
+@dataclass(frozen=True)
+class H1Estimate:
+    """H1 transfer estimate at the drive frequency, with the coherence γ² there."""
+
+    h: complex
+    coherence: float
+    f_bin_hz: float
+
+
+def peak_ratio(head: ArrayLike, seat: ArrayLike) -> float:
+    """The study's STHT: ``max|head| / max|seat|`` (dimensionless, biased toward 1 by noise)."""
+    h = np.asarray(head, np.float64)
+    s = np.asarray(seat, np.float64)
+    return float(np.max(np.abs(h)) / np.max(np.abs(s)))
+
+
+def lockin_ratio(head: ArrayLike, t_head_s: ArrayLike, seat: ArrayLike, t_seat_s: ArrayLike,
+                 f_hz: float) -> complex:
+    """Complex STHT head/seat from least-squares sine fits at ``f_hz``, each on its own time base.
+
+    ``abs()`` is the transmissibility, ``np.angle()`` the head phase relative to the seat (rad).
+    """
+    return lockin_complex(head, t_head_s, f_hz) / lockin_complex(seat, t_seat_s, f_hz)
+
+
+def h1(seat: ArrayLike, head: ArrayLike, fs_hz: float, f_hz: float,
+       cycles_per_segment: int = 4) -> H1Estimate:
+    """H1 estimate ``Gxy / Gxx`` at the drive frequency, with coherence ``γ²``.
+
+    Both signals are on one time base at ``fs_hz``. Segments span a whole number of drive
+    cycles (at least 2 s), so the drive falls on a bin; Hann window, 50 % overlap.
+    """
+    x = np.asarray(seat, np.float64)
+    y = np.asarray(head, np.float64)
+    per = fs_hz / f_hz
+    cycles = max(cycles_per_segment, int(np.ceil(2.0 * f_hz)))
+    nper = round(cycles * per)
+    if nper * 2 > x.size:  # fewer than ~3 segments: coherence would be trivially 1
+        nper = max(16, x.size // 3)
+    kw = {"fs": fs_hz, "nperseg": nper, "window": "hann", "detrend": "constant"}
+    f, gxy = signal.csd(x, y, **kw)
+    _, gxx = signal.welch(x, **kw)
+    _, gyy = signal.welch(y, **kw)
+    k = int(np.argmin(np.abs(f - f_hz)))
+    coh = float(np.abs(gxy[k]) ** 2 / (gxx[k] * gyy[k])) if gxx[k] * gyy[k] > 0 else 0.0
+    return H1Estimate(h=complex(gxy[k] / gxx[k]), coherence=coh, f_bin_hz=float(f[k]))
+
+
+def rms_ratio(head: ArrayLike, seat: ArrayLike) -> float:
+    """Broadband r.m.s. ratio head/seat (includes noise and harmonics: a cross-check only)."""
+    h = np.asarray(head, np.float64)
+    s = np.asarray(seat, np.float64)
+    return float(np.sqrt(np.mean((h - h.mean()) ** 2) / np.mean((s - s.mean()) ** 2)))
+
+
+def harmonic_residual(x: ArrayLike, t_s: ArrayLike, f_hz: float,
+                      n_harmonics: int = 3) -> NDArray[np.float64]:
+    """``x`` minus its least-squares fit at ``f_hz`` and its first harmonics (artefact check)."""
+    xa = np.asarray(x, np.float64)
+    ta = np.asarray(t_s, np.float64)
+    cols = [np.ones_like(ta)]
+    for k in range(1, n_harmonics + 1):
+        w = 2 * np.pi * k * f_hz * ta
+        cols += [np.cos(w), np.sin(w)]
+    design = np.stack(cols, axis=1)
+    coef, *_ = np.linalg.lstsq(design, xa, rcond=None)
+    out: NDArray[np.float64] = xa - design @ coef
+    return out

@@ -1,0 +1,379 @@
+"""Trials out of a session: the steady window of each trial, its estimates and quality flags.
+
+A session is read through ``daq.session`` only, one placement at a time, keeping just the
+three acceleration axes of each trial's steady window (so a 3 h session fits in memory).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from analysis import estimators, iso2631
+from analysis.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
+
+HEAD_PLACEMENTS = ("forehead", "backhead")
+LOCATIONS: tuple[str, ...] = ("forehead", "backhead", "head")
+REQUIRED = ("forehead", "backhead", "seat")
+
+#: Tolerances of the quality flags.
+FREQ_TOL_HZ = 0.05
+FREQ_TOL_REL = 0.02
+COHERENCE_MIN = 0.9
+SATURATION_G = 15.5  # the ±16 g full scale, less a margin for the top count
+SEAT_PLATE_TOL = 0.10  # relative amplitude, and 0.2 rad phase
+MOVEMENT_RATIO = 2.5  # max / median of the 1 s running r.m.s. of the non-harmonic residual
+DROP_GAP = 2.5  # a gap longer than this many sample periods is a drop
+
+#: Flags that make a trial unusable for the curves (the others are reported only).
+EXCLUDING = frozenset({"saturation", "missing_sensor", "too_short"})
+
+
+@dataclass
+class Window:
+    """One placement's samples inside a trial's steady window."""
+
+    t_ns: NDArray[np.int64]
+    acc_g: NDArray[np.float32]  #: (3, n) ax, ay, az in g
+
+
+@dataclass
+class TrialResult:
+    """Everything measured on one trial. STHTs are dimensionless; phases in rad."""
+
+    trial_id: str
+    posture: str
+    frequency_hz: float  #: scheduled
+    repeat: int
+    status: str
+    reason: str = ""
+    f_plate_hz: float = float("nan")
+    f_seat_hz: float = float("nan")
+    window_s: float = float("nan")
+    fs_hz: float = float("nan")
+    seat_amp_m_s2: float = float("nan")
+    seat_plate_ratio: float = float("nan")
+    seat_plate_phase_rad: float = float("nan")
+    seat_aw_rms_m_s2: float = float("nan")
+    seat_vdv: float = float("nan")  #: m/s^1.75, over the steady window
+    seat_crest: float = float("nan")
+    stht: dict[str, float] = field(default_factory=dict)  #: "estimator/location" -> value
+    phase_rad: dict[str, float] = field(default_factory=dict)  #: lockin, per location
+    coherence: dict[str, float] = field(default_factory=dict)  #: h1, per location
+    flags: list[str] = field(default_factory=list)
+
+    @property
+    def usable(self) -> bool:
+        """Completed and free of flags that make its numbers meaningless."""
+        return self.status == "completed" and not (EXCLUDING & set(self.flags))
+
+    def row(self) -> dict[str, Any]:
+        """One flat row for ``trials.csv``."""
+        d = asdict(self)
+        for key in ("stht", "phase_rad", "coherence", "flags"):
+            d.pop(key)
+        for k, v in self.stht.items():
+            d["stht_" + k.replace("/", "_")] = v
+        for k, v in self.phase_rad.items():
+            d[f"phase_rad_{k}"] = v
+        for k, v in self.coherence.items():
+            d[f"coherence_{k}"] = v
+        d["flags"] = ";".join(self.flags)
+        d["usable"] = self.usable
+        return d
+
+
+def trials_frame(results: Iterable[TrialResult]) -> pd.DataFrame:
+    """The per-trial table (one row per trial, completed or not)."""
+    return pd.DataFrame([r.row() for r in results])
+
+
+def _drops(t_ns: NDArray[np.int64]) -> int:
+    dt = np.diff(t_ns)
+    if dt.size == 0:
+        return 0
+    med = float(np.median(dt))
+    return int(np.sum(dt > DROP_GAP * med))
+
+
+def analyze_trial(meta: dict[str, Any], windows: dict[str, Window]) -> TrialResult:
+    """Analyse one completed trial from its placements' steady-window samples.
+
+    ``meta`` carries trial_id, posture, frequency_hz, repeat, status, reason. Signals are
+    projected on each patch's own gravity direction, trimmed to whole drive cycles and
+    interpolated onto the seat's time base, where the head mean is formed.
+    """
+    res = TrialResult(**meta)
+    missing = [p for p in REQUIRED if p not in windows or windows[p].t_ns.size < 64]
+    if missing:
+        res.flags.append("missing_sensor")
+        note = "no data from " + ", ".join(missing)
+        res.reason = f"{res.reason}; {note}" if res.reason else note
+        return res
+    t0 = int(windows["seat"].t_ns[0])
+    vert: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    for p, w in windows.items():
+        if w.t_ns.size < 64:
+            continue
+        if np.max(np.abs(w.acc_g)) > SATURATION_G and "saturation" not in res.flags:
+            res.flags.append("saturation")
+        if _drops(w.t_ns) and "drops" not in res.flags:
+            res.flags.append("drops")
+        a, _ = vertical_acceleration(w.acc_g[0], w.acc_g[1], w.acc_g[2])
+        vert[p] = ((w.t_ns - t0).astype(np.float64) * 1e-9, a)
+    t_seat, seat = vert["seat"]
+    fs = 1.0 / float(np.median(np.diff(t_seat)))
+    res.fs_hz = fs
+    res.f_seat_hz = drive_frequency(seat, fs)
+    f = res.f_seat_hz
+    if "plate" in vert:
+        tp, plate = vert["plate"]
+        res.f_plate_hz = drive_frequency(plate, 1.0 / float(np.median(np.diff(tp))))
+        f = res.f_plate_hz
+    if abs(f - res.frequency_hz) > max(FREQ_TOL_HZ, FREQ_TOL_REL * res.frequency_hz):
+        res.flags.append("frequency_off")
+    # Whole cycles of the measured drive, so the fits and the rms see no partial cycle.
+    span = np.floor(t_seat[-1] * f) / f
+    if span * f < 3:
+        res.flags.append("too_short")
+        return res
+    keep = t_seat <= span
+    t, seat = t_seat[keep], seat[keep]
+    res.window_s = float(t[-1] - t[0])
+    on_grid = {p: np.interp(t, tt, a) for p, (tt, a) in vert.items() if p != "seat"}
+    on_grid["head"] = 0.5 * (on_grid["forehead"] + on_grid["backhead"])
+    zs = lockin_complex(seat, t, f)
+    res.seat_amp_m_s2 = abs(zs)
+    for loc in LOCATIONS:
+        y = on_grid[loc]
+        res.stht[f"peak_ratio/{loc}"] = estimators.peak_ratio(y, seat)
+        z = lockin_complex(y, t, f) / zs
+        res.stht[f"lockin/{loc}"] = abs(z)
+        res.phase_rad[loc] = float(np.angle(z))
+        est = estimators.h1(seat, y, fs, f)
+        res.stht[f"h1/{loc}"] = abs(est.h)
+        res.coherence[loc] = est.coherence
+        res.stht[f"rms_ratio/{loc}"] = estimators.rms_ratio(y, seat)
+    if res.coherence["head"] < COHERENCE_MIN:
+        res.flags.append("low_coherence")
+    if "plate" in on_grid:
+        zp = lockin_complex(on_grid["plate"], t, f)
+        r = zs / zp if abs(zp) > 0 else complex("nan")
+        res.seat_plate_ratio, res.seat_plate_phase_rad = abs(r), float(np.angle(r))
+        if not (abs(abs(r) - 1) <= SEAT_PLATE_TOL and abs(np.angle(r)) <= 0.2):
+            res.flags.append("seat_not_following")
+    resid = estimators.harmonic_residual(on_grid["head"], t, f)
+    rr = iso2631.running_rms(resid, fs)
+    if rr.size > 2 and rr.max() > MOVEMENT_RATIO * max(float(np.median(rr)), 1e-4 * G_M_S2):
+        res.flags.append("movement_artefact")
+    aw = iso2631.wk_weight(seat, fs)
+    res.seat_aw_rms_m_s2 = iso2631.weighted_rms(aw)
+    res.seat_vdv = iso2631.vdv(aw, fs)
+    res.seat_crest = iso2631.crest_factor(aw)
+    return res
+
+
+# --- a whole session ---------------------------------------------------------------------
+
+
+class AnalysisError(Exception):
+    """Nothing in the session can be analysed (the message says why, for the operator)."""
+
+
+@dataclass
+class SessionAnalysis:
+    """Per-trial results of one session (or of several merged sessions of one subject)."""
+
+    sources: list[str]
+    subject: str
+    protocol: str
+    metadata: dict[str, dict[str, str]]
+    trials: list[TrialResult]
+    truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    def trials_frame(self) -> pd.DataFrame:
+        """The per-trial table."""
+        return trials_frame(self.trials)
+
+    def usable(self) -> list[TrialResult]:
+        """Completed trials whose numbers are meaningful."""
+        return [r for r in self.trials if r.usable]
+
+    def postures(self) -> list[str]:
+        """Postures with at least one usable trial, a0 first."""
+        return sorted({r.posture for r in self.usable()})
+
+    def curves(self) -> pd.DataFrame:
+        """Mean, SD and n of the repeats per posture, frequency, estimator and location.
+
+        Columns: posture, frequency_hz, estimator, location, stht_mean, stht_sd, n.
+        """
+        rows = []
+        for r in self.usable():
+            for key, v in r.stht.items():
+                est, loc = key.split("/")
+                rows.append((r.posture, r.frequency_hz, est, loc, v))
+        cols = ["posture", "frequency_hz", "estimator", "location"]
+        if not rows:
+            return pd.DataFrame(columns=[*cols, "stht_mean", "stht_sd", "n"])
+        df = pd.DataFrame(rows, columns=[*cols, "stht"])
+        g = df.groupby(cols, sort=True)["stht"]
+        out = g.agg(stht_mean="mean", stht_sd="std", n="count").reset_index()
+        out["stht_sd"] = out["stht_sd"].fillna(0.0)
+        return out
+
+    def peaks(self) -> pd.DataFrame:
+        """Peak of each mean curve, its frequency, a band-edge flag and the reduction vs a0 (%)."""
+        return peaks_of(self.curves())
+
+    def peak_ratio_bias(self) -> pd.DataFrame:
+        """``peak_ratio / lockin - 1`` per frequency and location over usable trials (mean, SD)."""
+        rows = []
+        for r in self.usable():
+            for loc in LOCATIONS:
+                pr, li = r.stht.get(f"peak_ratio/{loc}"), r.stht.get(f"lockin/{loc}")
+                if pr is not None and li:
+                    rows.append((r.frequency_hz, loc, pr / li - 1.0))
+        df = pd.DataFrame(rows, columns=["frequency_hz", "location", "bias"])
+        if df.empty:
+            return pd.DataFrame(columns=["frequency_hz", "location", "bias_mean", "bias_sd", "n"])
+        return (df.groupby(["frequency_hz", "location"])["bias"]
+                .agg(bias_mean="mean", bias_sd="std", n="count").reset_index())
+
+
+def peaks_of(curves: pd.DataFrame) -> pd.DataFrame:
+    """Peaks of ``curves`` (as from ``SessionAnalysis.curves``).
+
+    Columns: posture, estimator, location, peak, resonance_hz, at_band_edge,
+    reduction_vs_a0_pct (``100·(peak_a0 − peak)/peak_a0``; NaN without a0).
+    """
+    rows = []
+    for (post, est, loc), g in curves.groupby(["posture", "estimator", "location"], sort=True):
+        g = g.sort_values("frequency_hz")
+        i = int(np.argmax(g["stht_mean"].to_numpy()))
+        f = g["frequency_hz"].to_numpy()
+        rows.append({"posture": post, "estimator": est, "location": loc,
+                     "peak": float(g["stht_mean"].iloc[i]), "resonance_hz": float(f[i]),
+                     "at_band_edge": bool(i in (0, len(f) - 1))})
+    df = pd.DataFrame(rows, columns=["posture", "estimator", "location", "peak",
+                                     "resonance_hz", "at_band_edge"])
+    ref = df[df["posture"] == "a0"].set_index(["estimator", "location"])["peak"]
+    df["reduction_vs_a0_pct"] = [
+        100.0 * (ref[(e, lo)] - p) / ref[(e, lo)] if (e, lo) in ref.index else float("nan")
+        for e, lo, p in zip(df["estimator"], df["location"], df["peak"], strict=True)
+    ]
+    return df
+
+
+def _records_meta(rec: Any) -> dict[str, Any]:
+    return {"trial_id": str(rec.trial_id), "posture": str(rec.posture),
+            "frequency_hz": float(rec.frequency_hz), "repeat": int(rec.repeat or 0),
+            "status": str(rec.status), "reason": str(rec.reason or "")}
+
+
+def extract_windows(session: Any, records: list[Any]) -> list[dict[str, Window]]:
+    """Steady-window samples (ax, ay, az) of each record, per placement, in record order.
+
+    One placement's full table is loaded at a time and only the windows are kept.
+    """
+    out: list[dict[str, Window]] = [{} for _ in records]
+    if not records:
+        return out
+    starts = np.array([r.hold_start_ns for r in records], np.int64)
+    ends = np.array([r.hold_end_ns for r in records], np.int64)
+    for p in session.placements:
+        tab = session.samples(p)
+        cols = tab.columns
+        if not all(c in cols for c in ("ax", "ay", "az")):
+            continue
+        t = np.asarray(tab.t_ns)
+        i0 = np.searchsorted(t, starts, "left")
+        i1 = np.searchsorted(t, ends, "right")
+        for k, (a, b) in enumerate(zip(i0, i1, strict=True)):
+            if b > a:
+                acc = np.stack([np.asarray(cols[c][a:b], np.float32) for c in ("ax", "ay", "az")])
+                out[k][p] = Window(t[a:b].copy(), acc)
+        del tab, cols, t
+    return out
+
+
+def subject_of(metadata: dict[str, dict[str, str]], fallback: str) -> str:
+    """The subject id of a session's metadata (``fallback`` when absent)."""
+    sub = metadata.get("subject", {})
+    return str(sub.get("id") or sub.get("subject") or sub.get("subject_id") or fallback)
+
+
+def protocol_of(metadata: dict[str, dict[str, str]]) -> str:
+    """The protocol's name (or path) recorded in a session's metadata, ``""`` when absent."""
+    pro = metadata.get("protocol", {})
+    return str(pro.get("name") or pro.get("id") or pro.get("path") or "")
+
+
+def analyze_session(path: str) -> SessionAnalysis:
+    """Read a session file through ``daq.session`` and analyse every trial in it.
+
+    Raises ``AnalysisError`` (clear message) for files that cannot be analysed at all.
+    """
+    from daq.session import SessionFileError, open_session
+
+    try:
+        session = open_session(path)
+    except SessionFileError as exc:
+        raise AnalysisError(str(exc)) from None
+    except FileNotFoundError:
+        raise AnalysisError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise AnalysisError(f"{path}: is a directory, not a session file") from None
+    metadata = {k: dict(v) for k, v in session.metadata.items()}
+    warnings: list[str] = []
+    if session.truncated:
+        warnings.append("the session file is truncated (recording interrupted): "
+                        "analysing the trials that are complete in it")
+    records = list(session.trials())
+    if not records:
+        raise AnalysisError(f"{path}: the session has no trials to analyse")
+    missing = [p for p in REQUIRED if p not in session.placements]
+    if missing:
+        warnings.append(f"no data from sensor(s) {', '.join(missing)}")
+    if "plate" not in session.placements:
+        warnings.append("no plate sensor: drive frequency measured on the seat, "
+                        "seat/plate agreement not checked")
+    done = [r for r in records if r.status == "completed" and r.hold_start_ns is not None
+            and r.hold_end_ns is not None]
+    windows = iter(extract_windows(session, done))
+    results: list[TrialResult] = []
+    for rec in records:
+        meta = _records_meta(rec)
+        if rec.status == "completed" and rec.hold_start_ns is not None \
+                and rec.hold_end_ns is not None:
+            results.append(analyze_trial(meta, next(windows)))
+        else:
+            results.append(TrialResult(**meta))
+    an = SessionAnalysis(sources=[str(path)], subject=subject_of(metadata, "unknown"),
+                         protocol=protocol_of(metadata), metadata=metadata, trials=results,
+                         truncated=bool(session.truncated), warnings=warnings)
+    if not an.usable():
+        raise AnalysisError(f"{path}: no completed trial could be analysed"
+                            + (f" ({'; '.join(warnings)})" if warnings else ""))
+    return an
+
+
+def merge(analyses: list[SessionAnalysis]) -> SessionAnalysis:
+    """Merge sessions of one subject (a resumed or split session): later trials win."""
+    by_id: dict[str, TrialResult] = {}
+    for a in analyses:
+        for r in a.trials:
+            if r.trial_id not in by_id or r.status == "completed":
+                by_id[r.trial_id] = r
+    first = analyses[0]
+    return SessionAnalysis(sources=[s for a in analyses for s in a.sources],
+                           subject=first.subject, protocol=first.protocol,
+                           metadata=first.metadata, trials=list(by_id.values()),
+                           truncated=any(a.truncated for a in analyses),
+                           warnings=[w for a in analyses for w in a.warnings])

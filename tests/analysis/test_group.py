@@ -1,0 +1,93 @@
+"""Cohort statistics on synthetic subjects whose drawn transfers imply known reductions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from analysis.cli import app
+from analysis.group import GroupError, analyze_group, holm, write_group_report
+from tests.analysis.synth import write_session
+
+FREQS = (2.0, 3.0, 4.0)
+# Drawn per subject below: a1 lowers the peak by 20 %, a2 by 10 %, a3 does nothing.
+FACTOR = {"a0": 1.0, "a1": 0.8, "a2": 0.9, "a3": 1.0}
+
+
+def _subject(seed: int):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    level = 1.5 + 0.3 * rng.random()
+    jitter = {p: 1 + 0.01 * rng.normal() for p in FACTOR}
+
+    def transfer(post: str, f: float) -> complex:
+        return complex(level * FACTOR[post] * jitter[post] * (0.8 + 0.1 * f))
+    return transfer
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    d = tmp_path_factory.mktemp("cohort")
+    return [write_session(d / f"S{s}.mcap", _subject(s), postures=tuple(FACTOR), freqs=FREQS,
+                          fs=200.0, hold_s=4.0, subject=f"S{s}", seed=s) for s in range(1, 7)]
+
+
+def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Path) -> None:
+    g = analyze_group([str(p) for p in cohort], fit_model=False)
+    t = g.tests[(g.tests.estimator == "lockin") & (g.tests.location == "head")]
+    t = t.set_index("posture")
+    assert t.loc["a1", "mean_reduction_pct"] == pytest.approx(20, abs=2)
+    assert t.loc["a2", "mean_reduction_pct"] == pytest.approx(10, abs=2)
+    assert t.loc["a1", "wilcoxon_p"] < 0.05
+    assert t.loc["a1", "ttest_p"] < 0.01
+    assert t.loc["a2", "ttest_p"] < 0.01
+    assert t.loc["a3", "ttest_p"] > 0.01
+    assert t.loc["a1", "reduction_ci_low"] < 20 < t.loc["a1", "reduction_ci_high"]
+    rep = write_group_report(g, tmp_path)
+    peaks = pd.read_csv(tmp_path / "subject_peaks.csv")
+    assert list(peaks.columns) == ["subject", "posture", "estimator", "location", "peak",
+                                   "resonance_hz"]
+    js = json.loads((tmp_path / "group_stats.json").read_text())
+    first = js["tests"][0]
+    for key in ("posture", "vs", "estimator", "location", "wilcoxon_p", "ttest_p", "cohen_dz"):
+        assert key in first
+    assert len(js["pearson"]["lockin"]["r"]) == 4
+    assert rep.html.exists()
+
+
+def test_mixed_protocols_refused(cohort: list[Path], tmp_path: Path) -> None:
+    other = write_session(tmp_path / "x.mcap", _subject(9), postures=("a0", "a1"),
+                          freqs=(2.0,), fs=200.0, hold_s=4.0, subject="S9", protocol="paper")
+    with pytest.raises(GroupError, match="different protocols"):
+        analyze_group([str(cohort[0]), str(other)], fit_model=False)
+    res = CliRunner().invoke(app, ["group", str(cohort[0]), str(other), "--out",
+                                   str(tmp_path / "g")])
+    assert res.exit_code == 2
+    assert "different protocols" in res.output
+
+
+def test_sessions_of_one_subject_are_merged(tmp_path: Path) -> None:
+    tr = _subject(3)
+    a = write_session(tmp_path / "a.mcap", tr, postures=("a0",), freqs=FREQS, fs=200.0,
+                      hold_s=4.0, subject="S3")
+    b = write_session(tmp_path / "b.mcap", tr, postures=("a1",), freqs=FREQS, fs=200.0,
+                      hold_s=4.0, subject="S3")
+    c = write_session(tmp_path / "c.mcap", _subject(4), postures=("a0", "a1"), freqs=FREQS,
+                      fs=200.0, hold_s=4.0, subject="S4")
+    g = analyze_group([str(a), str(b), str(c)], fit_model=False)
+    assert g.n_subjects == 2
+    assert set(g.subject_peaks[g.subject_peaks.subject == "S3"].posture) == {"a0", "a1"}
+
+
+def test_one_subject_is_not_a_cohort(cohort: list[Path]) -> None:
+    with pytest.raises(GroupError, match="at least two subjects"):
+        analyze_group([str(cohort[0])], fit_model=False)
+
+
+def test_holm_against_hand_values() -> None:
+    # Holm: sorted p (0.01, 0.02, 0.04) × (3, 2, 1) = (0.03, 0.04, 0.04), monotone.
+    assert np.allclose(holm(np.array([0.04, 0.01, 0.02])), [0.04, 0.03, 0.04])

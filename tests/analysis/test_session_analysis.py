@@ -1,0 +1,125 @@
+"""Session analysis on real session files (SessionWriter → open_session) with a known transfer."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.session_report import write_session_report
+from analysis.trials import AnalysisError, analyze_session
+from tests.analysis.synth import write_session
+
+H = {"a0": 1.6 * np.exp(-0.4j), "a1": 1.2 * np.exp(-0.3j)}
+
+
+def _transfer(post: str, f: float) -> complex:
+    return complex(H[post] * (1 + 0.05 * (f - 2.0)))
+
+
+@pytest.fixture(scope="module")
+def session_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("s") / "s.mcap"
+    return write_session(path, _transfer, freqs=(1.0, 2.0, 4.0), repeats=2, noise_g=0.002)
+
+
+def test_lockin_and_h1_recover_the_known_transfer(session_file: Path) -> None:
+    an = analyze_session(str(session_file))
+    assert len(an.usable()) == 12
+    for r in an.usable():
+        h = _transfer(r.posture, r.frequency_hz)
+        assert r.stht["lockin/head"] == pytest.approx(abs(h), rel=0.01)
+        assert r.stht["h1/head"] == pytest.approx(abs(h), rel=0.02)
+        assert r.phase_rad["head"] == pytest.approx(np.angle(h), abs=0.02)
+        # the synthetic nod: forehead 10 % above, back of head 10 % below
+        assert r.stht["lockin/forehead"] == pytest.approx(1.1 * abs(h), rel=0.01)
+        assert r.f_plate_hz == pytest.approx(r.frequency_hz, abs=0.01)
+        assert r.seat_plate_ratio == pytest.approx(1.0, abs=0.05)
+        assert "frequency_off" not in r.flags
+
+
+def test_peak_ratio_bias_is_measured(session_file: Path) -> None:
+    an = analyze_session(str(session_file))
+    bias = an.peak_ratio_bias()
+    low = bias[(bias.frequency_hz == 1.0) & (bias.location == "head")]["bias_mean"].iloc[0]
+    # 0.002 g noise against a 0.012 g drive at 1 Hz: the maxima ratio is pulled toward 1.
+    assert low < -0.01
+
+
+def test_curves_and_peaks(session_file: Path) -> None:
+    an = analyze_session(str(session_file))
+    c = an.curves()
+    sel = c[(c.estimator == "lockin") & (c.location == "head") & (c.posture == "a0")]
+    assert list(sel.n) == [2, 2, 2]
+    pk = an.peaks().set_index(["posture", "estimator", "location"])
+    assert pk.loc[("a0", "lockin", "head"), "resonance_hz"] == 4.0
+    assert bool(pk.loc[("a0", "lockin", "head"), "at_band_edge"])
+    expected = 100 * (1 - abs(_transfer("a1", 4.0)) / abs(_transfer("a0", 4.0)))
+    assert pk.loc[("a1", "lockin", "head"), "reduction_vs_a0_pct"] == pytest.approx(expected,
+                                                                                    abs=1.0)
+
+
+def test_report_outputs(session_file: Path, tmp_path: Path) -> None:
+    rep = write_session_report(analyze_session(str(session_file)), tmp_path)
+    curves = pd.read_csv(tmp_path / "curves.csv")
+    assert list(curves.columns) == ["posture", "frequency_hz", "estimator", "location",
+                                    "stht_mean", "stht_sd", "n"]
+    assert set(curves.estimator) == {"peak_ratio", "lockin", "h1"}
+    trials = pd.read_csv(tmp_path / "trials.csv")
+    assert len(trials) == 12
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["subject"] == "S01"
+    html = rep.html.read_text()
+    assert "data:image/png;base64," in html
+    assert "peak ratio" in html.lower()
+    for name in ("fig_locations.png", "fig_postures.png", "fig_model.png"):
+        assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_missing_seat_sensor_is_refused(tmp_path: Path) -> None:
+    path = write_session(tmp_path / "m.mcap", _transfer, freqs=(2.0,), postures=("a0",),
+                         placements=("forehead", "backhead", "plate"))
+    with pytest.raises(AnalysisError, match="seat"):
+        analyze_session(str(path))
+
+
+def test_missing_plate_still_analyses(tmp_path: Path) -> None:
+    path = write_session(tmp_path / "p.mcap", _transfer, freqs=(2.0,), postures=("a0",),
+                         placements=("forehead", "backhead", "seat"))
+    an = analyze_session(str(path))
+    assert any("plate" in w for w in an.warnings)
+    assert an.usable()[0].stht["lockin/head"] == pytest.approx(abs(_transfer("a0", 2.0)),
+                                                               rel=0.01)
+
+
+def test_truncated_session_analyses_what_is_there(session_file: Path, tmp_path: Path) -> None:
+    data = session_file.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    an = analyze_session(str(cut))
+    assert an.truncated
+    assert 0 < len(an.usable()) < 12
+    assert any("truncated" in w for w in an.warnings)
+
+
+SAMPLE = Path(__file__).parents[2] / "sample_data" / "demo_nominal_200hz.mcap"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SAMPLE.exists(), reason="sample session not generated")
+def test_nominal_sample_lockin_matches_the_model_within_1_percent() -> None:
+    from analysis.model.params import nominal_parameters
+    from analysis.model.response import stht
+
+    an = analyze_session(str(SAMPLE))
+    c = an.curves()
+    c = c[(c.estimator == "lockin") & (c.location == "head")]
+    assert len(c) == 36  # 4 postures x 9 frequencies of protocols/demo.toml
+    for post, f, v in zip(c.posture, c.frequency_hz, c.stht_mean, strict=True):
+        model = abs(stht(nominal_parameters(), post, [f])[0])
+        assert v == pytest.approx(model, rel=0.01), (post, f)
+    bias = an.peak_ratio_bias()
+    assert bias[bias.location == "head"].bias_mean.max() < 0  # the study's estimator reads low
