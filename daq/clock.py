@@ -42,7 +42,7 @@ class SimulatedClock:
 
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
-            self._now += int(round(seconds * 1e9))
+            self._now += round(seconds * 1e9)
 
     def advance_ns(self, ns: int) -> None:
         self._now += int(ns)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,7 +92,7 @@ class Health:
     message: str = ""  #: a warning in words an operator understands, or ""
 
 
-StreamItem = Union[RawChunk, SampleBatch, Event, Health]
+StreamItem = RawChunk | SampleBatch | Event | Health
 Subscriber = Callable[[StreamItem], None]
 
 

@@ -7,9 +7,9 @@ sub-commands.
 
 from __future__ import annotations
 
-import typer
-
 import sys
+
+import typer
 
 from analysis.cli import model, session
 

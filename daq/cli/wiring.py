@@ -11,7 +11,7 @@ from daq.rig import Rig, load_rig
 from daq.sim import SimWorld
 
 
-def parse_sim_spec(spec: str) -> int | None | bool:
+def parse_sim_spec(spec: str) -> int | bool | None:
     """``sim`` -> None (nominal subject), ``sim:SEED`` -> SEED; anything else -> False."""
     if spec == "sim":
         return None
