@@ -1,9 +1,268 @@
-"""`daq` commands: run (to be filled in)."""
+"""`daq run`: a protocol on a rig, recorded to one session file.
+
+Composition only: load the protocol, open the rig and the session file, wire the simulated
+subject's posture to the prompts, hand everything to ``protocols.runner.Runner``.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
+import uuid
+from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Annotated, Any
+
 import typer
+
+from daq.cli.live import (
+    LiveConnect,
+    LiveFlag,
+    LiveMemory,
+    LiveOptions,
+    LiveSave,
+    LiveWeb,
+    open_dashboard,
+)
+from daq.clock import Clock, SimulatedClock, SystemClock
+from daq.stream import Bus, Event, StreamItem
+
+_SUBJECT = re.compile(r"[A-Za-z0-9_-]{1,32}")
+
+
+def _fail(msg: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code)
+
+
+def _software_version() -> str:
+    try:
+        return version("wbv-lab")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _progress(item: StreamItem) -> None:
+    """One line per finished trial, flushed: scripts (and the kill -9 test) follow it."""
+    if isinstance(item, Event) and item.kind == "trial_end":
+        reason = f" ({item.message})" if item.message else ""
+        typer.echo(f"[{item.t_ns / 1e9:9.1f} s] {item.trial_id} {item.outcome}{reason}")
+
+
+def _dry_run(plan: Any, fmt: str) -> None:
+    if fmt == "json":
+        typer.echo(plan.to_json())
+        return
+    for i, t in enumerate(plan.trials, 1):
+        extra = f"  {t.status}: {t.reason}" if t.status != "planned" else (
+            "  (asks for confirmation)" if t.confirm else "")
+        typer.echo(f"{i:4d}  {t.trial_id:16s} {t.posture:4s} {t.frequency_hz:5.2f} Hz  "
+                   f"repeat {t.repeat}  hold {t.hold_s:g} s  rest {t.rest_s:g} s{extra}")
+    typer.echo(f"{len(plan.trials)} trials, {plan.total_s / 3600:.2f} h")
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``daq run`` to ``app``."""
+
+    @app.command("run")
+    def run(
+        protocol: Annotated[str, typer.Argument(
+            help="Protocol TOML file, or a shipped protocol: paper, demo.")],
+        rig: Annotated[str, typer.Option(
+            "--rig", help="Rig TOML file, or sim / sim:SEED for the simulated rig.")],
+        subject: Annotated[str, typer.Option(
+            "--subject", help="Pseudonymous subject id (letters, digits, _ -), e.g. S03.")],
+        out: Annotated[Path | None, typer.Option(
+            "--out", help="Session file to write (default out/SUBJECT-PROTOCOL-TIME.mcap).")
+        ] = None,
+        resume: Annotated[Path | None, typer.Option(
+            "--resume", help="Continue this interrupted session: completed trials are kept.")
+        ] = None,
+        fast: Annotated[bool, typer.Option(
+            "--fast", help="Simulated rig on a simulated clock, as fast as possible "
+            "(implies --yes).")] = False,
+        yes: Annotated[bool, typer.Option("--yes", help="Answer every prompt.")] = False,
+        dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan.")] = False,
+        fmt: Annotated[str, typer.Option("--format", help="Dry run: text or json.")] = "text",
+        operator: Annotated[str, typer.Option("--operator", help="Operator's name.")] = "",
+        notes: Annotated[str, typer.Option("--notes", help="Free notes for the session.")] = "",
+        live: LiveFlag = False,
+        live_connect: LiveConnect = None,
+        live_web: LiveWeb = False,
+        live_save: LiveSave = None,
+        live_memory: LiveMemory = "2GiB",
+    ) -> None:
+        """Run a protocol with a subject and record the session."""
+        from protocols.definition import ProtocolError, expand_plan, load_protocol, remaining
+
+        if fmt not in ("text", "json"):
+            raise _fail(f"--format: must be text or json, got {fmt!r}")
+        try:
+            proto = load_protocol(protocol)
+        except ProtocolError as exc:
+            raise _fail(str(exc)) from None
+        if not _SUBJECT.fullmatch(subject):
+            raise _fail(f"--subject: {subject!r} is not a pseudonymous id "
+                        "(1-32 letters, digits, _ or -; no names)")
+        try:
+            plan = expand_plan(proto, subject)
+        except ValueError as exc:
+            raise _fail(f"--subject: {exc}") from None
+
+        session = None
+        done: set[str] = set()
+        if resume is not None:
+            from daq.session import SessionFileError, open_session
+
+            if not resume.is_file():
+                raise _fail(f"--resume: {resume}: no such file")
+            try:
+                session = open_session(resume)
+                records = session.trials()
+            except SessionFileError as exc:
+                raise _fail(f"--resume: {exc}") from None
+            was = session.metadata.get("subject", {}).get("id")
+            if was is not None and was != subject:
+                raise _fail(f"--resume: {resume} is a session of subject {was}, not {subject}")
+            ids = {t.trial_id for t in plan.trials}
+            done = {r.trial_id for r in records if r.status == "completed" and r.trial_id in ids}
+            plan = remaining(plan, done)
+
+        if dry_run:
+            _dry_run(plan, fmt)
+            return
+
+        from daq.cli.wiring import parse_sim_spec
+
+        if fast and parse_sim_spec(rig) is False:
+            raise _fail(f"--fast needs the simulated rig (--rig sim or sim:SEED), not {rig!r}")
+        live_opts = LiveOptions(live, live_connect, live_web, live_save, live_memory)
+        live_opts.check()
+
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        target = out or (resume if resume is not None
+                         else Path("out") / f"{subject}-{proto.name}-{stamp}.mcap")
+        if resume is None and target.exists():
+            raise _fail(f"--out: {target} exists; choose another file (or --resume it)")
+        # A resumed session is written beside the input and replaces it only once complete.
+        path = target.with_name(target.name + ".resumed.mcap") if target == resume else target
+        path.parent.mkdir(parents=True, exist_ok=True)
+        code, complete = _record(proto, plan, session, done, rig, path, fast=fast,
+                                 yes=yes or fast, operator=operator, notes=notes,
+                                 live_opts=live_opts)
+        if path != target:
+            if complete:
+                os.replace(path, target)
+            else:
+                typer.echo(f"{resume} is unchanged; the partial result is in {path}", err=True)
+        if code:
+            raise typer.Exit(code)
+
+
+def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, path: Path, *,
+            fast: bool, yes: bool, operator: str, notes: str,
+            live_opts: LiveOptions) -> tuple[int, bool]:
+    """Run and record; returns the exit code (0 done, 1 aborted or write error, 130 Ctrl-C)
+    and whether the file was closed complete."""
+    from daq.cli.wiring import make_rig
+    from daq.rig import RigError
+    from daq.session import SessionWriteError, SessionWriter
+    from protocols.exciter import Exciter, ManualExciter, SimExciter
+    from protocols.operator import AutoOperator, TerminalOperator
+    from protocols.runner import Operator, Runner, session_metadata
+
+    start_ns = 0
+    if session is not None:
+        start_ns = max([e.t_ns for e in session.events] or [0]) + 1_000_000_000
+    clock: Clock = SimulatedClock(start_ns) if fast else SystemClock()
+    try:
+        rig = make_rig(rig_spec, clock)
+    except (RigError, OSError, ValueError) as exc:
+        typer.echo(f"error: --rig: {exc}", err=True)
+        return 2, False
+    world = getattr(rig, "world", None)
+    try:
+        # fsync protects against power loss, which a simulated run does not meet; the page
+        # cache survives a killed process, so --fast keeps its crash safety without it.
+        writer = SessionWriter(path, fsync=not fast)
+    except SessionWriteError as exc:
+        rig.close()
+        typer.echo(f"error: {exc}", err=True)
+        return 1, False
+    dash = None
+    code, complete = 1, False
+    try:
+        md = session_metadata(
+            proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
+            rig=rig.metadata(), software=_software_version(),
+            simulation=world.truth() if world is not None else None)
+        if session is not None:
+            md["session"]["resumed_from"] = str(session.path if hasattr(session, "path") else "")
+            md["session"]["kept_trials"] = str(len(done))
+        for name, rec in md.items():
+            writer.add_metadata(name, rec)
+        writer.add_attachment("protocol.toml", "application/toml", proto.text.encode())
+        if session is not None and done:
+            writer.copy_trials_from(session, sorted(done))
+        bus = Bus()
+        bus.subscribe(writer, critical=True, name="session file")
+        dash = open_dashboard(live_opts, recording_name=path.stem,
+                              postures=[p.name for p in proto.postures])
+        if dash is not None:
+            bus.subscribe(dash, name="live dashboard")
+        exciter: Exciter = SimExciter(world.exciter) if world is not None else ManualExciter()
+        op: Operator
+        if yes:
+            bus.subscribe(_progress, name="progress")
+            op = AutoOperator()
+        else:
+            op = TerminalOperator()
+
+        def on_prompt(trial: Any) -> None:
+            if world is not None:
+                world.set_posture(trial.posture)
+
+        # Polling costs mostly per call, so a simulated run polls every 100 ms of session time
+        # (batches stay within 10-100 ms); a real one every 50 ms, for commands to act at once.
+        runner = Runner(proto, plan, rig, bus, clock, exciter, op, on_prompt=on_prompt,
+                        tick_s=0.1 if fast else 0.05,
+                        initial_vdv_m_s175=_kept_vdv(session))
+        try:
+            result = runner.run()
+        finally:
+            close = getattr(op, "close", None)
+            if callable(close):
+                close()
+        writer.close()
+        complete = True
+        size_mb = path.stat().st_size / 1e6
+        typer.echo(f"{result.message}; session file {path} ({size_mb:.1f} MB)")
+        if result.state.value == "done":
+            code = 0
+        elif "Ctrl-C" in result.message:
+            code = 130
+    except SessionWriteError as exc:
+        typer.echo(f"error: recording stopped: {exc}", err=True)
+        typer.echo(f"the file {path} is readable up to the last complete chunk", err=True)
+        code = 1
+    finally:
+        with contextlib.suppress(SessionWriteError):
+            writer.close()
+        if dash is not None:
+            dash.close()
+        rig.close()
+    return code, complete
+
+
+def _kept_vdv(session: Any) -> float:
+    """The subject's cumulative VDV in the interrupted session, from its last exposure event
+    (m/s^1.75): what the subject received counts, whether the trial was kept or not."""
+    if session is None:
+        return 0.0
+    last = 0.0
+    for e in session.events:
+        if e.kind == "exposure" and "vdv_total_m_s175" in e.extra:
+            last = float(e.extra["vdv_total_m_s175"])
+    return last

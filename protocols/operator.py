@@ -1,0 +1,190 @@
+"""Operator interfaces: the terminal one (rich), the automatic one (``--yes``) and a scripted
+one for tests. Each is fed the runner's status every tick and hands back commands; none blocks
+the runner, so commands act at the next tick (about 50 ms).
+
+Terminal commands, one per line (Enter):
+
+    y / n          answer the question shown (start the trial, redo, override ...)
+    p [reason]     pause          r            resume
+    s <reason>     skip trial     d            redo trial
+    n <text>       note           a <reason>   abort session
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import IO
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+from protocols.runner import Command, RunStatus, State
+
+_KEYS = {"p": "pause", "r": "resume", "s": "skip", "d": "redo", "n": "note", "a": "abort",
+         "y": "yes", "yes": "yes", "no": "no"}
+_WORDS = {"pause", "resume", "skip", "redo", "note", "abort"}
+
+
+def parse_command(line: str) -> Command | None:
+    """``"s too painful"`` -> ``Command("skip", "too painful")``; None for a blank or unknown line.
+
+    A bare ``n`` is "no"; ``n`` followed by text is a note.
+    """
+    line = line.strip()
+    if not line:
+        return None
+    word, _, rest = line.partition(" ")
+    w = word.lower()
+    if w == "n":
+        return Command("note", rest.strip()) if rest.strip() else Command("no")
+    kind = _KEYS.get(w) or (w if w in _WORDS else None)
+    return Command(kind, rest.strip()) if kind else None
+
+
+class AutoOperator:
+    """``--yes``: answers every question with its automatic answer; no key reading.
+
+    ``on_update`` (optional) sees every status, for progress output.
+    """
+
+    def __init__(self, on_update: Callable[[RunStatus], None] | None = None) -> None:
+        self._pending: list[Command] = []
+        self._asked = ""
+        self._on_update = on_update
+
+    def update(self, status: RunStatus) -> None:
+        """Queue the answer to a new question."""
+        if status.question and status.question != self._asked:
+            self._pending.append(Command("yes" if status.auto_answer else "no"))
+        self._asked = status.question
+        if self._on_update is not None:
+            self._on_update(status)
+
+    def commands(self) -> list[Command]:
+        """The queued answers."""
+        out, self._pending = self._pending, []
+        return out
+
+
+@dataclass
+class Cue:
+    """A scripted command given once, when the runner is in ``state`` (for ``trial_id``, if
+    given) and has been for ``after_s`` seconds of session time."""
+
+    command: Command
+    state: State
+    trial_id: str | None = None
+    after_s: float = 0.0
+    fired_at_ns: int | None = None
+
+
+class ScriptedOperator(AutoOperator):
+    """A test operator: gives ``cues`` at their moments and answers questions like ``--yes``
+    (or from ``answers``, consumed in order, when given)."""
+
+    def __init__(self, cues: Sequence[Cue], answers: Sequence[bool] = ()) -> None:
+        super().__init__()
+        self.cues = list(cues)
+        self.answers = list(answers)
+        self.questions: list[str] = []
+        self._since: tuple[State, str | None, int] | None = None
+
+    def update(self, status: RunStatus) -> None:
+        """Fire due cues; answer new questions."""
+        tid = status.trial.trial_id if status.trial else None
+        if self._since is None or self._since[:2] != (status.state, tid):
+            self._since = (status.state, tid, status.t_ns)
+        for cue in self.cues:
+            if cue.fired_at_ns is None and cue.state == status.state and \
+                    cue.trial_id in (None, tid) and \
+                    status.t_ns - self._since[2] >= cue.after_s * 1e9:
+                cue.fired_at_ns = status.t_ns
+                self._pending.append(cue.command)
+        if status.question and status.question != self._asked:
+            self.questions.append(status.question)
+            yes = self.answers.pop(0) if self.answers else status.auto_answer
+            self._pending.append(Command("yes" if yes else "no"))
+        self._asked = status.question
+
+
+class TerminalOperator:
+    """The operator's view in the terminal (rich), with commands read from ``stdin`` lines on a
+    background thread so that they act while a hold or rest counts down."""
+
+    def __init__(self, console: Console | None = None, stdin: IO[str] | None = None) -> None:
+        self.console = console or Console()
+        self._stdin = stdin or sys.stdin
+        self._q: queue.Queue[Command] = queue.Queue()
+        self._live = Live(console=self.console, refresh_per_second=4, transient=False)
+        self._started = False
+        self._thread = threading.Thread(target=self._read, daemon=True, name="operator-stdin")
+
+    def _read(self) -> None:
+        for line in self._stdin:
+            cmd = parse_command(line)
+            if cmd is not None:
+                self._q.put(cmd)
+
+    def update(self, status: RunStatus) -> None:
+        """Redraw the panel."""
+        if not self._started:
+            self._started = True
+            self._thread.start()
+            self._live.start()
+        self._live.update(render(status))
+
+    def commands(self) -> list[Command]:
+        """Commands typed since the last call."""
+        out: list[Command] = []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                return out
+
+    def close(self) -> None:
+        """Stop drawing (the reader thread is a daemon and ends with the program)."""
+        if self._started:
+            self._live.stop()
+
+
+def render(st: RunStatus) -> Panel:
+    """The operator panel for ``st``."""
+    t = st.trial
+    head = Text(f"{st.state.value.upper()}", style="bold cyan")
+    if t is not None:
+        head.append(f"  trial {t.trial_id} (posture {t.posture}, {t.frequency_hz:g} Hz, "
+                    f"repeat {t.repeat}, attempt {st.attempt})", style="bold")
+    head.append(f"   {st.done}/{st.total} done")
+    lines: list[Text | Table] = [head]
+    if st.countdown_s > 0:
+        lines.append(Text(f"{st.state.value}: {st.countdown_s:5.0f} s left", style="yellow"))
+    if st.question:
+        lines.append(Text(f"? {st.question}", style="bold magenta"))
+    if st.exposure is not None:
+        e = st.exposure
+        style = {"ok": "green", "warning": "yellow", "limit": "bold red"}[e.action]
+        lines.append(Text(f"exposure VDV {e.vdv_total_m_s175:.2f} m/s^1.75 (action "
+                          f"{e.action_m_s175:g}, limit {e.limit_m_s175:g}); this hold "
+                          f"{e.vdv_trial_m_s175:.2f}", style=style))
+    if st.health:
+        tab = Table("sensor", "rate Hz", "drops", "checksum", "state", box=None)
+        for p, h in st.health.items():
+            ok = h.connected and not h.message
+            tab.add_row(p, f"{h.delivered_hz:.0f}/{h.configured_hz:.0f}", str(h.suspected_drops),
+                        str(h.checksum_errors),
+                        Text("ok" if ok else (h.message or "disconnected"),
+                             style="green" if ok else "red"))
+        lines.append(tab)
+    for m in st.messages:
+        lines.append(Text(m, style="dim"))
+    lines.append(Text("y/n answer · p pause · r resume · s <reason> skip · d redo · "
+                      "n <text> note · a <reason> abort", style="dim"))
+    return Panel(Group(*lines), title="daq run")

@@ -1,0 +1,385 @@
+"""`daq run` end to end on the simulated rig: the recorded file, resume, sensor disconnect,
+full disk, kill -9."""
+
+from __future__ import annotations
+
+import errno
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import daq.session
+from daq.cli import app
+from daq.cli.wiring import make_rig
+from daq.clock import SimulatedClock
+from daq.session import SessionWriteError, SessionWriter, open_session
+from daq.stream import Bus, SampleBatch, StreamItem
+from protocols.definition import expand_plan, parse_protocol
+from protocols.exciter import SimExciter
+from protocols.operator import Cue, ScriptedOperator
+from protocols.runner import Command, Runner, RunStatus, State
+
+SHORT = """
+[protocol]
+name = "short"
+frequencies_hz = [3.0, 4.0]
+repeats = 1
+hold_s = 4.0
+rest_s = 1.0
+settle_s = 1.0
+amplitude_mm = 3.0
+[postures.a0]
+instruction = "Sit upright."
+"""
+IDS = ["a0-3.00hz-r1", "a0-4.00hz-r1"]
+
+
+@pytest.fixture
+def short(tmp_path: Path) -> Path:
+    p = tmp_path / "short.toml"
+    p.write_text(SHORT)
+    return p
+
+
+def sim_runner(operator: ScriptedOperator, writer: Any = None,
+               items: list[StreamItem] | None = None) -> tuple[Runner, Any]:
+    proto = parse_protocol(SHORT)
+    clock = SimulatedClock()
+    rig = make_rig("sim", clock, rate_hz=400.0)  # a lower rate keeps these tests quick
+    bus = Bus()
+    if writer is not None:
+        bus.subscribe(writer, critical=True)
+    if items is not None:
+        bus.subscribe(items.append)
+    world = rig.world
+    assert world is not None
+    runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, SimExciter(world.exciter),
+                    operator, on_prompt=lambda t: world.set_posture(t.posture))
+    return runner, rig
+
+
+def check_no_gaps(path: Path, rate_hz: float = 1600.0) -> dict[str, int]:
+    s = open_session(path)
+    counts = {}
+    for p in ("forehead", "backhead", "seat", "plate"):
+        t = s.samples(p).t_ns
+        assert len(t) > 0
+        dt = np.diff(t) / 1e9
+        assert dt.max() < 3.0 / rate_hz, f"{p}: gap of {dt.max():.4f} s"
+        counts[p] = len(t)
+    return counts
+
+
+def test_fast_run_records_a_complete_session(short: Path, tmp_path: Path) -> None:
+    out = tmp_path / "s.mcap"
+    res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S07",
+                                   "--fast", "--out", str(out), "--operator", "op1"])
+    assert res.exit_code == 0, res.output
+    assert "2 of 2 trials completed" in res.output
+    s = open_session(out)
+    assert not s.truncated
+    assert [(t.trial_id, t.status) for t in s.trials()] == [(i, "completed") for i in IDS]
+    for name in ("session", "subject", "rig", "protocol", "software", "simulation"):
+        assert name in s.metadata, name
+    assert s.metadata["subject"]["id"] == "S07"
+    assert s.metadata["session"]["operator"] == "op1"
+    assert s.metadata["protocol"]["text"] == SHORT
+    assert s.attachments["protocol.toml"].decode() == SHORT
+    counts = check_no_gaps(out)
+    end = max(e.t_ns for e in s.events) / 1e9
+    for n in counts.values():
+        assert n >= 1600 * (end - 0.5)  # every sample of the session, zero lost
+    health = [h for h in s.health if h.placement == "seat"]
+    assert health
+    assert health[-1].suspected_drops == 0
+    kinds = [e.kind for e in s.events]
+    assert kinds.count("exposure") >= 2 * 4
+
+
+def test_resume_keeps_completed_and_runs_the_rest(short: Path, tmp_path: Path) -> None:
+    path = tmp_path / "cut.mcap"
+    writer = SessionWriter(path, fsync=False)
+    op = ScriptedOperator([Cue(Command("abort", "power cut"), State.HOLDING, IDS[1], 1.0)])
+    runner, rig = sim_runner(op, writer)
+    writer.add_metadata("subject", {"id": "S01"})
+    res = runner.run()
+    writer.close()
+    rig.close()
+    assert res.state == State.ABORTED
+    before = open_session(path)
+    kept = [t for t in before.trials() if t.status == "completed"]
+    assert [t.trial_id for t in kept] == [IDS[0]]
+    n_before = len(before.samples("seat").t_ns)
+
+    result = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S01",
+                                      "--fast", "--resume", str(path)])
+    assert result.exit_code == 0, result.output
+    assert not (tmp_path / "cut.mcap.resumed.mcap").exists()
+    s = open_session(path)
+    trials = s.trials()
+    assert sorted(t.trial_id for t in trials if t.status == "completed") == IDS
+    assert len([t.trial_id for t in trials]) == len({t.trial_id for t in trials}) == 2
+    first = next(t for t in trials if t.trial_id == IDS[0])
+    assert (first.start_ns, first.end_ns) == (kept[0].start_ns, kept[0].end_ns)
+    assert s.metadata["session"]["kept_trials"] == "1"
+    seat = s.samples("seat").t_ns
+    assert len(seat) > n_before // 3
+    assert np.all(np.diff(seat) > 0)
+
+
+def test_resume_of_other_subject_or_bad_file_exits_2(short: Path, tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S01",
+                                   "--fast", "--resume", str(junk)])
+    assert res.exit_code == 2
+    assert "Traceback" not in res.output
+    assert res.output.startswith("error: --resume")
+    assert junk.read_bytes() == b"not an mcap file at all"
+
+
+def test_disconnect_mid_hold_is_survived(tmp_path: Path) -> None:
+    class Injector(ScriptedOperator):
+        def update(self, status: RunStatus) -> None:
+            t = status.trial
+            if (status.state == State.HOLDING and t is not None and t.trial_id == IDS[1]
+                    and not injected and status.countdown_s < 2.0):
+                injected.append(status.t_ns)
+                world.inject("disconnect", "forehead", duration_s=1.5)
+            super().update(status)
+
+    injected: list[int] = []
+    path = tmp_path / "d.mcap"
+    writer = SessionWriter(path, fsync=False)
+    items: list[StreamItem] = []
+    op = Injector([])
+    runner, rig = sim_runner(op, writer, items)
+    world = rig.world
+    res = runner.run()
+    writer.close()
+    rig.close()
+    assert injected
+    assert res.state == State.DONE
+    outcomes = [(o.trial_id, o.outcome) for o in res.outcomes]
+    assert outcomes == [(IDS[0], "completed"), (IDS[1], "invalid"), (IDS[1], "completed")]
+    bad = next(o for o in res.outcomes if o.outcome == "invalid")
+    assert "forehead" in bad.reason
+    assert any("Redo" in q for q in op.questions)
+    s = open_session(path)
+    assert [(t.trial_id, t.status) for t in s.trials()] == outcomes
+    # nothing recorded is lost: every published sample is in the file
+    for p in ("forehead", "seat"):
+        published = sum(len(i) for i in items if isinstance(i, SampleBatch) and i.placement == p)
+        assert len(s.samples(p).t_ns) == published
+    fh = s.samples("forehead").t_ns
+    assert np.any(np.diff(fh) > 1e9)  # the disconnect shows as a gap, not invented samples
+
+
+class FullDisk:
+    """A file that fails with ENOSPC once ``limit`` bytes were written."""
+
+    def __init__(self, path: Path, limit: int) -> None:
+        self.f: IO[bytes] = open(path, "wb")  # noqa: SIM115
+        self.name = str(path)
+        self.limit = limit
+
+    def write(self, data: bytes) -> int:
+        if self.f.tell() + len(data) > self.limit:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.f.write(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.f, name)
+
+
+def test_full_disk_stops_cleanly(short: Path, tmp_path: Path,
+                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "full.mcap"
+    real = SessionWriter
+
+    def limited(p: Any, **kw: Any) -> SessionWriter:
+        return real(FullDisk(Path(p), 1_000_000), **kw)
+
+    monkeypatch.setattr(daq.session, "SessionWriter", limited)
+    res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S01",
+                                   "--fast", "--out", str(path)])
+    assert res.exit_code == 1, res.output
+    assert "Traceback" not in res.output
+    assert "error: recording stopped: disk full" in res.output
+    s = open_session(path)
+    assert s.truncated
+    assert len(s.samples("seat").t_ns) > 1600  # readable up to the last complete chunk
+    assert s.metadata["subject"]["id"] == "S01"
+
+
+def test_resume_failing_midway_leaves_the_input_untouched(
+        short: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "in.mcap"
+    writer = SessionWriter(path, fsync=False)
+    op = ScriptedOperator([Cue(Command("abort", "stop"), State.PROMPTING, IDS[1])])
+    runner, rig = sim_runner(op, writer)
+    runner.run()
+    writer.close()
+    rig.close()
+    before = path.read_bytes()
+    real = SessionWriter
+    monkeypatch.setattr(daq.session, "SessionWriter",
+                        lambda p, **kw: real(FullDisk(Path(p), 400_000), **kw))
+    res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S01",
+                                   "--fast", "--resume", str(path)])
+    assert res.exit_code == 1
+    assert "unchanged" in res.output
+    assert path.read_bytes() == before
+
+
+def test_full_disk_stops_the_plate(tmp_path: Path) -> None:
+    disk = FullDisk(tmp_path / "f.mcap", 300_000)
+    writer = SessionWriter(disk, fsync=False)
+    runner, rig = sim_runner(ScriptedOperator([]), writer)
+    with pytest.raises(SessionWriteError, match="disk full"):
+        runner.run()
+    assert not rig.world.exciter.running
+    rig.close()
+    disk.f.close()
+    assert open_session(tmp_path / "f.mcap").truncated
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume(tmp_path: Path) -> None:
+    rnd = random.Random(os.getpid())
+    out = tmp_path / "k.mcap"
+    cmd = [sys.executable, "-m", "daq", "run", "demo", "--rig", "sim", "--subject", "S02",
+           "--fast", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    assert proc.stdout is not None
+    want = rnd.randint(2, 6)
+    lines: list[str] = []
+    deadline = time.monotonic() + 240
+    while len(lines) < want and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if line.startswith("["):
+            lines.append(line)
+    # a random moment after that trial: poll the file growing, then kill
+    size0 = out.stat().st_size
+    grow = rnd.randint(1, 2_000_000)
+    while out.stat().st_size < size0 + grow and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.01)  # waiting on another process's output; nothing to poll on
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert len(lines) == want, lines
+    s = open_session(out)
+    assert s.truncated
+    parsed = [re.match(r"\[\s*([\d.]+) s\] (\S+) (\S+)", ln) for ln in lines]
+    assert all(parsed), lines
+    reported = [m.group(2) for m in parsed if m]
+    got = {t.trial_id: t for t in s.trials()}
+    for tid in reported:
+        assert got[tid].status == "completed"
+    last_reported_s = float(parsed[-1].group(1)) if parsed[-1] else 0.0
+    seat = s.samples("seat").t_ns
+    assert seat[-1] / 1e9 >= last_reported_s - 1.0  # at most about 1 s lost
+
+    res = subprocess.run([*cmd[:-2], "--resume", str(out)], capture_output=True, text=True,
+                         cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr
+    done = open_session(out)
+    assert not done.truncated
+    trials = done.trials()
+    completed = [t.trial_id for t in trials if t.status == "completed"]
+    assert len(completed) == len(set(completed)) == 36
+
+
+@pytest.mark.slow
+def test_full_paper_study_fast(tmp_path: Path) -> None:
+    """108 trials, about 3 h of session time, on the simulated rig: time, size, zero loss."""
+    out = tmp_path / "paper.mcap"
+    t0 = time.perf_counter()
+    res = CliRunner().invoke(app, ["run", "paper", "--rig", "sim:3", "--subject", "S03",
+                                   "--fast", "--out", str(out)])
+    wall_s = time.perf_counter() - t0
+    assert res.exit_code == 0, res.output[-2000:]
+    s = open_session(out)
+    trials = s.trials()
+    assert len(trials) == 108
+    assert all(t.status == "completed" for t in trials)
+    session_s = (max(e.t_ns for e in s.events) - min(e.t_ns for e in s.events)) / 1e9
+    counts = check_no_gaps(out)
+    for p, n in counts.items():
+        assert n >= 1600 * (session_s - 0.5), p
+    mb_per_h = out.stat().st_size / 1e6 / (session_s / 3600)
+    print(f"\nfull study: {session_s / 3600:.2f} h of session in {wall_s:.0f} s wall, "
+          f"{mb_per_h:.0f} MB per hour of session")
+    assert wall_s < 120.0
+
+
+@pytest.mark.slow
+def test_pty_device_disconnect_mid_hold(tmp_path: Path) -> None:
+    """Real serial path: four `daq sim-device` ptys; the back-of-head one closes its port."""
+    from daq.clock import SystemClock
+    from daq.rig import load_rig
+    from protocols.exciter import ManualExciter
+
+    procs: list[subprocess.Popen[str]] = []
+    rig_toml = "rate_hz = 200.0\n"
+    try:
+        for p in ("forehead", "backhead", "seat", "plate"):
+            args = [sys.executable, "-m", "daq", "sim-device", "--placement", p, "--rate", "200",
+                    "--frequency", "3"]
+            proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+            procs.append(proc)
+            assert proc.stdout is not None
+            dev = proc.stdout.readline().strip()
+            assert dev.startswith("/dev/"), dev
+            rig_toml += f'[sensors.{p}]\nurl = "serial://{dev}?baud=921600"\n'
+        (tmp_path / "rig.toml").write_text(rig_toml)
+        clock = SystemClock()
+        rig = load_rig(str(tmp_path / "rig.toml"), clock)
+        proto = parse_protocol(SHORT.replace("[3.0, 4.0]", "[3.0]").replace(
+            "repeats = 1", "repeats = 4"))
+        path = tmp_path / "pty.mcap"
+        writer = SessionWriter(path)
+        bus = Bus()
+        bus.subscribe(writer, critical=True)
+
+        class ClosePort(ScriptedOperator):
+            def update(self, status: RunStatus) -> None:
+                if status.state == State.HOLDING and status.trial is not None and \
+                        status.trial.repeat == 2 and procs[1].poll() is None:
+                    procs[1].terminate()  # the backhead device closes its port mid-hold
+                super().update(status)
+
+        op = ClosePort([])
+        runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, ManualExciter(), op,
+                        reconnect_timeout_s=2.0)
+        res = runner.run()
+        writer.close()
+        rig.close()
+    finally:
+        for proc in procs:
+            proc.terminate()
+            proc.wait(timeout=10)
+    assert res.outcomes[0].outcome == "completed"
+    invalid = [o for o in res.outcomes if o.outcome == "invalid"]
+    assert [o.repeat for o in invalid] == [2], res.outcomes
+    assert "backhead" in invalid[0].reason
+    # the device never comes back: --yes does not keep waiting, the session ends cleanly
+    assert res.state == State.ABORTED
+    assert "backhead" in res.message
+    s = open_session(path)
+    assert not s.truncated
+    assert [t.status for t in s.trials()][: len(res.outcomes)] == [o.outcome for o in
+                                                                     res.outcomes]
+    assert len(s.samples("seat").t_ns) > 200 * 5
