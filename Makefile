@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test demo bench lint clean
+.PHONY: install test test-all demo bench lint clean
 
 install: $(STAMP)
 
@@ -18,7 +18,17 @@ lint: install
 	$(BIN)/ruff check daq protocols analysis tests
 	$(BIN)/mypy
 
+# The default suite skips tests marked `slow`; CI (CI=true) and `make test-all` run them too.
+ifeq ($(CI),true)
+TEST_MARK :=
+else
+TEST_MARK := -m "not slow"
+endif
+
 test: lint
+	$(BIN)/pytest -q $(TEST_MARK) $(PYTEST_ARGS)
+
+test-all: lint
 	$(BIN)/pytest -q $(PYTEST_ARGS)
 
 demo: install

@@ -6,6 +6,7 @@ All statistics come from ``scipy.stats``.
 
 from __future__ import annotations
 
+import html
 import json
 import math
 from dataclasses import dataclass, field
@@ -263,50 +264,77 @@ def _model_comparison(curves: pd.DataFrame, postures: list[str], fit_model: bool
 
 # --- outputs ------------------------------------------------------------------------------
 
+#: Estimators shown in the group figures and printed table: the study's beside lock-in.
+SHOWN = ("peak_ratio", "lockin")
+
+
+def _ci95(x: np.ndarray) -> tuple[float, float]:
+    """95 % t confidence interval of the mean of ``x`` (NaN with fewer than 2 values)."""
+    x = x[np.isfinite(x)]
+    if x.size < 2 or float(np.std(x)) == 0:
+        m = float(np.mean(x)) if x.size else float("nan")
+        return (m, m) if x.size >= 2 else (float("nan"), float("nan"))
+    ci = stats.ttest_1samp(x, 0.0).confidence_interval(0.95)
+    return float(ci.low), float(ci.high)
+
 
 def fig_group_curves(g: GroupAnalysis) -> bytes:
-    """Cohort mean ± SD head curves per posture (lock-in and peak ratio)."""
+    """Cohort mean ± SD head curves per posture (lock-in and the study's ratio of maxima)."""
     mc = g.mean_curves()
-    fig, axes = plt.subplots(1, 2, figsize=(7.6, 3.0), sharey=True)
-    for ax, est in zip(axes, ("lockin", "peak_ratio"), strict=True):
-        for post in sorted(set(mc.posture)):
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.4), sharey=True)
+    for ax, est in zip(axes, SHOWN[::-1], strict=True):
+        posts = sorted(set(mc.posture))
+        for k, post in enumerate(posts):
             c = mc[(mc.posture == post) & (mc.estimator == est) & (mc.location == "head")]
             c = c.sort_values("frequency_hz")
-            ax.plot(c.frequency_hz, c.stht_mean, marker="o", ms=3,
-                    color=sr.POSTURE_COLORS.get(post), label=post)
-            ax.fill_between(c.frequency_hz, c.stht_mean - c.stht_sd, c.stht_mean + c.stht_sd,
-                            color=sr.POSTURE_COLORS.get(post), alpha=0.12, lw=0)
-        ax.set_title(f"{'lock-in' if est == 'lockin' else 'peak ratio (study)'}, "
-                     f"n = {g.n_subjects}")
-        ax.set_xlabel("frequency (Hz)")
-    axes[0].set_ylabel("head STHT (mean ± SD)")
-    axes[0].legend()
+            color = sr.POSTURE_COLORS.get(post)
+            # a small horizontal dodge keeps the error bars of the postures apart
+            dx = 0.04 * (k - (len(posts) - 1) / 2)
+            ax.errorbar(c.frequency_hz + dx, c.stht_mean, c.stht_sd, marker="o", ms=3, capsize=2,
+                        color=color, label=sr.posture_label(post))
+        ax.set_title(f"estimator: {sr.EST_LABEL[est]}")
+        ax.set_xlabel(sr.XLABEL)
+    axes[0].set_ylabel(sr.YLABEL)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Head STHT per posture, mean ± SD across {g.n_subjects} subjects",
+                 fontsize=10, fontweight="bold")
     fig.tight_layout()
     return sr._png(fig)
 
 
 def fig_reductions(g: GroupAnalysis) -> bytes:
-    """Mean peak reduction vs a0 with 95 % CI, per posture and estimator (head)."""
+    """Mean peak reduction vs a0 with 95 % CI per posture, study estimator beside lock-in."""
     t = g.tests[g.tests.location == "head"]
     posts = sorted(set(t.posture))
-    fig, ax = plt.subplots(figsize=(5.0, 3.0))
-    width = 0.8 / len(ESTIMATORS)
-    colors = {"peak_ratio": "tab:red", "lockin": "black", "h1": "tab:blue"}
-    for k, est in enumerate(ESTIMATORS):
+    fig, ax = plt.subplots(figsize=(6.4, 3.3))
+    width = 0.36
+    for k, est in enumerate(SHOWN):
         e = t[t.estimator == est].set_index("posture").reindex(posts)
-        x = np.arange(len(posts)) + (k - 1) * width
-        lo = (e.mean_reduction_pct - e.reduction_ci_low).fillna(0)
-        hi = (e.reduction_ci_high - e.mean_reduction_pct).fillna(0)
-        ax.bar(x, e.mean_reduction_pct, width, yerr=[lo, hi], capsize=2, color=colors[est],
-               alpha=0.8, label=est)
-    m = g.model[(g.model.model == "nominal") & (g.model.estimator == "lockin")]
-    m = m.set_index("posture").reindex(posts)
-    ax.scatter(np.arange(len(posts)) + 0.45, m.model_reduction_pct, marker="_", s=200,
-               color="tab:green", label="model (nominal)", zorder=3)
+        x = np.arange(len(posts)) + (k - 0.5) * width
+        lo = (e.mean_reduction_pct - e.reduction_ci_low).fillna(0).clip(lower=0)
+        hi = (e.reduction_ci_high - e.mean_reduction_pct).fillna(0).clip(lower=0)
+        ax.bar(x, e.mean_reduction_pct, width, yerr=[lo, hi], capsize=3,
+               color=[sr.POSTURE_COLORS.get(p) for p in posts],
+               alpha=0.45 if est == "peak_ratio" else 0.9,
+               hatch="//" if est == "peak_ratio" else None, edgecolor="0.2", lw=0.6,
+               label=sr.EST_LABEL[est])
+    markers = {"nominal": ("_", "model, nominal parameters"),
+               "fitted": ("x", "model, fitted to the cohort")}
+    for name, (mk, lab) in markers.items():
+        m = g.model[(g.model.model == name) & (g.model.estimator == "lockin")]
+        if m.empty:
+            continue
+        m = m.set_index("posture").reindex(posts)
+        ax.scatter(np.arange(len(posts)) + 0.5 * width + 0.22, m.model_reduction_pct,
+                   marker=mk, s=120 if mk == "_" else 40, color="0.2", lw=2, label=lab,
+                   zorder=3)
     ax.axhline(0, color="0.4", lw=0.8)
-    ax.set_xticks(np.arange(len(posts)), posts)
-    ax.set_ylabel("peak reduction vs a0 (%)")
-    ax.legend(fontsize=7)
+    ax.set_xticks(np.arange(len(posts)), [sr.posture_label(p) for p in posts])
+    ax.set_xlabel("Posture (vs a0 no backrest)")
+    ax.set_ylabel("Peak head STHT reduction vs a0 (%)")
+    ax.set_title(f"Peak reduction vs a0, mean and 95 % CI across {g.n_subjects} subjects",
+                 fontsize=9.5, fontweight="bold")
+    ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     return sr._png(fig)
 
@@ -322,14 +350,151 @@ class GroupReport:
 
 
 def summary_table(g: GroupAnalysis) -> pd.DataFrame:
-    """The printed table: head peak reductions vs a0 with P values, per estimator."""
-    t = g.tests[(g.tests.location == "head")]
-    t = t[["posture", "estimator", "mean_peak", "mean_reduction_pct", "reduction_ci_low",
-           "reduction_ci_high", "wilcoxon_p", "ttest_p", "cohen_dz"]].reset_index(drop=True)
-    return t.rename(columns={"estimator": "est", "mean_peak": "peak",
-                             "mean_reduction_pct": "red%", "reduction_ci_low": "ci_lo",
-                             "reduction_ci_high": "ci_hi", "wilcoxon_p": "p_wilc",
-                             "ttest_p": "p_t", "cohen_dz": "dz"})
+    """The printed table: head peak reductions vs a0 with 95 % CI and P values."""
+    t = g.tests[(g.tests.location == "head") & g.tests.estimator.isin(SHOWN)]
+    rows = []
+    for r in t.to_dict(orient="records"):
+        ci = (f"{r['reduction_ci_low']:.1f} to {r['reduction_ci_high']:.1f}"
+              if math.isfinite(r["reduction_ci_low"]) else "–")
+        rows.append({"posture": r["posture"], "estimator": "study" if r["estimator"] ==
+                     "peak_ratio" else "lock-in", "peak": r["mean_peak"],
+                     "red. %": r["mean_reduction_pct"], "95% CI %": ci,
+                     "P Wilcoxon": r["wilcoxon_p"], "P t": r["ttest_p"]})
+    return pd.DataFrame(rows)
+
+
+def _mean_sd_ci(x: np.ndarray, digits: int = 3) -> str:
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return "–"
+    lo, hi = _ci95(x)
+    ci = f" [{sr.sig(lo, digits)}, {sr.sig(hi, digits)}]" if math.isfinite(lo) else ""
+    sd = f" ± {sr.sig(float(np.std(x, ddof=1)), 2)}" if x.size > 1 else ""
+    return f"{sr.sig(float(np.mean(x)), digits)}{sd}{ci}"
+
+
+def _peaks_table(g: GroupAnalysis) -> pd.DataFrame:
+    sp = g.subject_peaks[g.subject_peaks.location == "head"]
+    rows = []
+    for post in sorted(set(sp.posture)):
+        row: dict[str, str] = {"posture": sr.posture_label(post)}
+        for est in ESTIMATORS:
+            x = sp[(sp.posture == post) & (sp.estimator == est)]
+            row[f"peak STHT, {sr.EST_LABEL[est]}"] = _mean_sd_ci(x.peak.to_numpy(float))
+        x = sp[(sp.posture == post) & (sp.estimator == "lockin")]
+        row["frequency of peak (Hz), lock-in"] = _mean_sd_ci(x.resonance_hz.to_numpy(float), 2)
+        row["subjects"] = str(len(x))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _tests_table(t: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for r in t.to_dict(orient="records"):
+        ci = (f"[{sr.fixed(r['reduction_ci_low'])}, {sr.fixed(r['reduction_ci_high'])}]"
+              if math.isfinite(r["reduction_ci_low"]) else "–")
+        rows.append({"posture": sr.posture_label(r["posture"]),
+                     "estimator": sr.EST_LABEL.get(r["estimator"], r["estimator"]),
+                     "location": sr.LOC_LABEL.get(r["location"], r["location"]),
+                     "n": str(int(r["n"])),
+                     "mean peak (a0 → posture)": f"{sr.sig(r['mean_peak_a0'])} → "
+                                                 f"{sr.sig(r['mean_peak'])}",
+                     "mean reduction (%)": sr.fixed(r["mean_reduction_pct"]),
+                     "95 % CI (%)": ci,
+                     "Wilcoxon W": sr.sig(r["wilcoxon_w"], 3),
+                     "P (Wilcoxon)": sr.pval(r["wilcoxon_p"]) + _mark(r["wilcoxon_p"]),
+                     "paired t": sr.sig(r["ttest_t"], 3),
+                     "P (t)": sr.pval(r["ttest_p"]) + _mark(r["ttest_p"]),
+                     "Cohen's dz": sr.sig(r["cohen_dz"], 3),
+                     "rank-biserial r": sr.sig(r["rank_biserial"], 3)})
+    return pd.DataFrame(rows)
+
+
+def _pearson_table(pe: dict[str, Any]) -> pd.DataFrame:
+    posts = pe.get("postures", [])
+    rows = []
+    for post, rr, pp in zip(posts, pe.get("r", []), pe.get("p", []), strict=True):
+        row = {"posture": sr.posture_label(post)}
+        for q, r, p in zip(posts, rr, pp, strict=True):
+            row[q] = "1" if q == post else (f"{r:.3f}{_mark(p)}" if math.isfinite(r) else "–")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _per_frequency_matrix(pf: pd.DataFrame, est: str) -> pd.DataFrame:
+    """Mean difference posture − a0 per frequency, marked by its Holm-corrected paired t."""
+    sel = pf[(pf.estimator == est)] if len(pf) else pf
+    rows = []
+    for post in sorted(set(sel.posture)) if len(sel) else []:
+        row = {"posture": sr.posture_label(post)}
+        for r in sel[sel.posture == post].sort_values("frequency_hz").to_dict(orient="records"):
+            row[f"{r['frequency_hz']:.1f} Hz"] = (f"{r['mean_difference']:+.3f}"
+                                                  f"{_mark(r['ttest_p_holm'])}")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _model_table(m: pd.DataFrame) -> pd.DataFrame:
+    m = m[m.estimator.isin(SHOWN)]
+    rows = []
+    for r in m.to_dict(orient="records"):
+        a0 = r["posture"] == "a0"
+        rows.append({"model": r["model"], "estimator": sr.EST_LABEL[r["estimator"]],
+                     "posture": sr.posture_label(r["posture"]),
+                     "measured peak": sr.sig(r["measured_peak"]),
+                     "model peak": sr.sig(r["model_peak"]),
+                     "measured frequency of peak (Hz)": sr.fixed(r["measured_resonance_hz"], 1),
+                     "model resonance (Hz)": sr.fixed(r["model_resonance_hz"], 2),
+                     "measured reduction (%)": "–" if a0 else sr.fixed(r["measured_reduction_pct"]),
+                     "model reduction (%)": "–" if a0 else sr.fixed(r["model_reduction_pct"]),
+                     "difference (pp)": "–" if a0 else sr.fixed(r["reduction_difference_pct"])})
+    return pd.DataFrame(rows)
+
+
+def _plain_summary(g: GroupAnalysis) -> str:
+    t = g.tests[(g.tests.location == "head")].set_index(["posture", "estimator"])
+    parts = [f"{g.n_subjects} subjects, protocol {html.escape(g.protocol or '?')}."]
+    a0 = g.subject_peaks[(g.subject_peaks.posture == "a0") & (g.subject_peaks.location == "head")
+                         & (g.subject_peaks.estimator == "lockin")]
+    if len(a0):
+        parts.append(f"Without backrest (a0) the head STHT peaked at "
+                     f"{sr.sig(a0.peak.mean(), 3)} ± {sr.sig(a0.peak.std(), 2)} (lock-in, "
+                     f"mean ± SD) at {a0.resonance_hz.mean():.1f} Hz on average.")
+    items = []
+    for post in sorted({p for p, _ in t.index}):
+        if (post, "lockin") not in t.index:
+            continue
+        r = t.loc[(post, "lockin")]
+        s = t.loc[(post, "peak_ratio")] if (post, "peak_ratio") in t.index else None
+        sig_t = math.isfinite(r.ttest_p) and r.ttest_p < 0.05
+        sig_w = math.isfinite(r.wilcoxon_p) and r.wilcoxon_p < 0.05
+        verdict = ("significant (paired t and Wilcoxon, P &lt; 0.05)" if sig_t and sig_w else
+                   "significant by paired t only" if sig_t else
+                   "significant by Wilcoxon only" if sig_w else "not significant")
+        ci = (f", 95 % CI {sr.fixed(r.reduction_ci_low)} to {sr.fixed(r.reduction_ci_high)} %"
+              if math.isfinite(r.reduction_ci_low) else "")
+        study = (f"; study method {sr.fixed(s.mean_reduction_pct)} %" if s is not None else "")
+        items.append(f"<li><b>{html.escape(sr.posture_label(post))}</b>: peak reduced by "
+                     f"{sr.fixed(r.mean_reduction_pct)} %{ci} (lock-in{study}), {verdict} "
+                     f"(P<sub>t</sub> {html.escape(sr.p_eq(r.ttest_p))}, P<sub>W</sub> "
+                     f"{html.escape(sr.p_eq(r.wilcoxon_p))}).</li>")
+    pf = g.per_frequency
+    if len(pf):
+        s = pf[(pf.estimator == "lockin") & (pf.ttest_p_holm < 0.05)]
+        where = {p: ", ".join(f"{f:.1f}" for f in sorted(x.frequency_hz))
+                 for p, x in s.groupby("posture")}
+        if where:
+            items.append("<li>Per frequency (paired t, Holm-corrected, P &lt; 0.05) postures "
+                         "differ from a0 at: " + "; ".join(f"{p!s} {w} Hz" for p, w in
+                                                          where.items()) + ".</li>")
+        else:
+            items.append("<li>No single frequency differs from a0 after Holm correction.</li>")
+    note = ""
+    if g.n_subjects < 6:
+        note = (f"<br><span class='warn'>With {g.n_subjects} subjects the two-tailed Wilcoxon "
+                f"test cannot reach P &lt; 0.05 (its smallest P is "
+                f"{2 / 2 ** g.n_subjects:.3g}).</span>")
+    return f"<div class='summary'><p>{' '.join(parts)}</p><ul>{''.join(items)}</ul>{note}</div>"
 
 
 def write_group_report(g: GroupAnalysis, out_dir: str | Path,
@@ -351,34 +516,72 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
         (out / name).write_bytes(png)
         files.append(out / name)
     table = summary_table(g)
-    pe = g.pearson.get("lockin", {})
-    pm = pd.DataFrame([[f"{r:.3f}{m}" if math.isfinite(r) else "–" for r, m in zip(rr, mm,
-                        strict=True)] for rr, mm in zip(pe.get("r", []), pe.get("marks", []),
-                       strict=True)], columns=pe.get("postures", []))
-    pm.insert(0, "posture", pe.get("postures", []))
-    pf = g.per_frequency
-    sig = pf[(pf.estimator == "lockin") & (pf.ttest_p_holm < 0.05)] if len(pf) else pf
-    links = "".join(f"<li><a href='{h}'>{s}</a></li>" for s, h in (session_links or {}).items())
+    fig = sr.Figures()
+    links = "".join(f"<li><a href='{html.escape(h)}'>{html.escape(s)}</a></li>"
+                    for s, h in (session_links or {}).items())
+    subj = ", ".join(f"{s} ({len(an.usable())} trials)" for s, an in g.subjects.items())
+    head_tests = g.tests[g.tests.location == "head"]
+    fit_html = ""
+    if g.fit:
+        fp = pd.DataFrame({"parameter": g.fit.get("names", []),
+                           "fitted value": [sr.sig(v) for v in g.fit.get("values", [])],
+                           "standard error": [sr.sig(v, 2) for v in g.fit.get("stderr", [])]})
+        fit_html = (f"<p>Fitted to the cohort-mean a0 lock-in curve (R² = "
+                    f"{sr.sig(g.fit.get('r_squared'), 3)}"
+                    f"{'' if g.fit.get('success') else ', the fit did not converge'}); the "
+                    "other parameters keep their nominal values.</p>" + sr._table_html(fp))
     sections = [
-        ("Cohort", f"<p>{g.n_subjects} subjects ({', '.join(g.subjects)}), protocol "
-                   f"<b>{g.protocol or '?'}</b>.</p>"
-         + "".join(f"<p class='warn'>{w}</p>" for w in g.warnings)
-         + (f"<ul>{links}</ul>" if links else "")),
-        ("Peak reduction vs a0 (head)", sr._table_html(table)
-         + "<p class='note'>Wilcoxon matched-pairs signed-rank (two-tailed) and paired t-test "
-           "of each posture's peak against a0; Cohen's d<sub>z</sub>; 95 % CI of the mean "
-           "reduction from a one-sample t.</p>" + sr.img(figs["fig_reductions.png"], "red")),
-        ("Mean curves", sr.img(figs["fig_group_curves.png"], "curves")),
-        ("Pearson correlation of posture curves (lock-in, head)", sr._table_html(pm)
+        ("Summary", _plain_summary(g)),
+        ("Cohort", f"<p>Subjects: {html.escape(subj)}. Protocol <b>"
+                   f"{html.escape(g.protocol or '?')}</b>.</p>"
+         + "".join(f"<p class='warn'>Warning: {html.escape(w)}</p>" for w in g.warnings)
+         + (f"<p>Session reports:</p><ul>{links}</ul>" if links else "")),
+        ("Methods",
+         "<p>Each subject's peak is the maximum of that subject's mean curve (repeats "
+         "averaged) over the tested frequencies, per estimator and location; head = mean of "
+         "forehead and back of head. Each supported posture's peak is compared with a0 across "
+         "subjects by the Wilcoxon matched-pairs signed-rank test (two-tailed) and the paired "
+         "t-test (scipy.stats); effect sizes are Cohen's d<sub>z</sub> (mean paired "
+         "difference / its SD) and the matched-pairs rank-biserial r. The mean reduction "
+         "100·(a0 − posture)/a0 has a 95 % t confidence interval. Pearson r is computed "
+         "between cohort-mean posture curves over frequency; per-frequency paired t and "
+         "Wilcoxon tests vs a0 are Holm-corrected over the frequencies of each posture. "
+         "* P &lt; 0.05, ** P &lt; 0.01.</p>"),
+        ("Peak head STHT per posture",
+         sr._table_html(_peaks_table(g))
+         + "<p class='note'>Mean ± SD across subjects [95 % CI of the mean].</p>"),
+        ("Paired tests vs a0 (head)",
+         sr._table_html(_tests_table(head_tests))
+         + fig(figs["fig_reductions.png"],
+               "Mean peak reduction of head STHT vs a0 across subjects, error bars the 95 % "
+               "confidence interval of the mean (t distribution). Solid bars: lock-in; hatched: "
+               "the study's ratio of maxima. Markers: the model's reduction with nominal "
+               "parameters (—) and with parameters fitted to the cohort (×).")),
+        ("Mean curves",
+         fig(figs["fig_group_curves.png"],
+             f"Head STHT per posture, mean ± 1 SD across the {g.n_subjects} subjects "
+             "(each subject's repeats averaged first). Left: lock-in; right: the study's ratio "
+             "of maxima.")),
+        ("Pearson correlation of posture curves (head)",
+         "".join(f"<p><b>{sr.EST_LABEL[e]}</b></p>" + sr._table_html(_pearson_table(g.pearson[e]))
+                 for e in SHOWN if e in g.pearson)
          + "<p class='note'>* P &lt; 0.05, ** P &lt; 0.01. Curves that all rise with "
            "frequency correlate whatever their level: see the per-frequency tests.</p>"),
-        ("Per-frequency paired tests (lock-in, head; Holm-corrected, P < 0.05)",
-         sr._table_html(sig[["posture", "frequency_hz", "mean_difference", "ttest_p_holm",
-                             "wilcoxon_p_holm", "cohen_dz"]]) if len(sig) else "<p>None.</p>"),
-        ("Model comparison", sr._table_html(g.model)),
-        ("All paired tests", sr._table_html(g.tests)),
+        ("Per-frequency paired tests vs a0 (head, Holm-corrected)",
+         "".join(f"<p><b>{sr.EST_LABEL[e]}</b>: mean difference posture − a0 of head STHT</p>"
+                 + sr._table_html(_per_frequency_matrix(g.per_frequency, e))
+                 for e in SHOWN)
+         + "<p class='note'>Marks from the paired t-test, Holm-corrected over the frequencies "
+           "of each posture: * P &lt; 0.05, ** P &lt; 0.01. Full table in per_frequency.csv."
+           "</p>"),
+        ("Model comparison", sr._table_html(_model_table(g.model))
+         + "<p class='note'>Model peaks within the tested band; pp = percentage points "
+           "(measured − model reduction).</p>" + fit_html),
+        ("All paired tests (every estimator and location)",
+         sr.details("Table (click to open)", sr._table_html(_tests_table(g.tests)))),
     ]
     page = out / "group_report.html"
-    page.write_text(sr.html_page(f"STHT cohort report ({g.n_subjects} subjects)", sections))
+    page.write_text(sr.html_page(f"Seat-to-head transmissibility: cohort of {g.n_subjects} "
+                                 "subjects", sections))
     files.append(page)
     return GroupReport(out, page, files, table)

@@ -25,14 +25,89 @@ import pandas as pd
 from analysis.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
 from analysis.trials import LOCATIONS, SessionAnalysis
 
-LOC_STYLE = {"forehead": ("tab:red", "o"), "backhead": ("tab:blue", "s"),
-             "head": ("black", "D")}
+#: One colour per posture, the same in every figure of the session and group reports.
 POSTURE_COLORS = {"a0": "black", "a1": "tab:red", "a2": "tab:blue", "a3": "tab:green",
                   "a4": "tab:purple", "a5": "tab:orange", "a6": "tab:brown", "a7": "tab:gray"}
+#: Line style and marker per head location (the colour is the posture's).
+LOC_STYLE = {"forehead": ("--", "^"), "backhead": (":", "s"), "head": ("-", "o")}
+LOC_LABEL = {"forehead": "forehead", "backhead": "back of head", "head": "head (mean)"}
+EST_LABEL = {"peak_ratio": "study (ratio of maxima)", "lockin": "lock-in", "h1": "H1"}
+EST_COLORS = {"peak_ratio": "tab:orange", "lockin": "black", "h1": "tab:cyan"}
+YLABEL = "STHT |head/seat| (-)"
+XLABEL = "Frequency (Hz)"
+
+FLAG_TEXT = {
+    "frequency_off": "the drive frequency measured on the plate differs from the scheduled "
+                     "one by more than 0.05 Hz or 2 %",
+    "low_coherence": "head/seat coherence at the drive frequency below 0.9 (H1 estimate "
+                     "unreliable: noise or non-linear response)",
+    "saturation": "a sample reached the ±16 g full scale (trial excluded)",
+    "drops": "gaps in a sensor's samples inside the steady window",
+    "movement_artefact": "a burst in the head signal not explained by the drive and its "
+                         "harmonics (the subject moved; the study's ratio of maxima is "
+                         "most affected)",
+    "seat_not_following": "seat and plate differ by more than 10 % in amplitude or 0.2 rad "
+                          "in phase at the drive (the seat is meant to be rigid)",
+    "missing_sensor": "a required sensor delivered no data in the window (trial excluded)",
+    "too_short": "fewer than 3 whole drive cycles in the steady window (trial excluded)",
+}
 
 plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 150, "font.size": 9,
                      "axes.grid": True, "grid.alpha": 0.3, "axes.spines.top": False,
                      "axes.spines.right": False, "legend.frameon": False})
+
+
+def posture_label(post: str) -> str:
+    """``"a1 head"``: the posture's name with its description from the model."""
+    from analysis.model import POSTURES
+
+    p = POSTURES.get(post)
+    return f"{post} {p.label}" if p is not None else post
+
+
+def sig(v: Any, digits: int = 4) -> str:
+    """``v`` to ``digits`` significant figures (``–`` for missing values)."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(x):
+        return "–"
+    if x == 0:
+        return "0"
+    out = f"{x:#.{digits}g}"  # '#' keeps trailing zeros: a column reads 1.200, 1.369
+    if "e" in out:
+        return f"{x:.{digits - 1}e}"
+    return out.rstrip(".")
+
+
+def fixed(v: Any, decimals: int = 1) -> str:
+    """``v`` with ``decimals`` decimals (``–`` for missing values)."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(x):
+        return "–"
+    out = f"{x:.{decimals}f}"
+    return out[1:] if out.startswith("-") and float(out) == 0 else out  # no "-0.0"
+
+
+def p_eq(p: Any) -> str:
+    """``"= 0.0312"`` or ``"< 0.001"``, to follow a P in running text."""
+    s = pval(p)
+    return s if s.startswith("<") else f"= {s}"
+
+
+def pval(p: Any) -> str:
+    """A P value as a paper prints it: 3 significant figures, ``< 0.001`` below."""
+    try:
+        x = float(p)
+    except (TypeError, ValueError):
+        return "–"
+    if not math.isfinite(x):
+        return "–"
+    return "< 0.001" if x < 0.001 else f"{x:.3g}"
 
 
 @dataclass
@@ -102,82 +177,150 @@ def _curve(df: pd.DataFrame, post: str, est: str, loc: str) -> pd.DataFrame:
     return sel.sort_values("frequency_hz")
 
 
+def _suptitle(fig: Any, text: str) -> None:
+    fig.suptitle(text, fontsize=10, fontweight="bold")
+
+
+def _band(ax: Any) -> None:
+    ax.set_xlabel(XLABEL)
+    ax.set_ylabel(YLABEL)
+
+
 def fig_locations(an: SessionAnalysis, curves: pd.DataFrame) -> bytes:
     """Forehead, back of head and head (lock-in, mean ± SD of repeats) per posture."""
     posts = an.postures()
     fig, axes = _grid(len(posts))
     for ax, post in zip(axes, posts, strict=False):
+        color = POSTURE_COLORS.get(post, "tab:gray")
         for loc in LOCATIONS:
             c = _curve(curves, post, "lockin", loc)
-            color, marker = LOC_STYLE[loc]
-            ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, color=color, marker=marker,
-                        ms=3.5, lw=1.2, capsize=2, label=loc)
+            ls, marker = LOC_STYLE[loc]
+            ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, color=color, ls=ls,
+                        marker=marker, ms=3.5, lw=1.2, capsize=2,
+                        label=f"{LOC_LABEL[loc]}, lock-in")
         c = _curve(curves, post, "peak_ratio", "head")
-        ax.plot(c.frequency_hz, c.stht_mean, color="0.5", ls="--", lw=1, label="head, peak ratio")
-        ax.set_title(f"{post}")
-    for ax in list(axes)[: len(posts)]:
-        ax.set_xlabel("frequency (Hz)")
-        ax.set_ylabel("STHT")
+        ax.plot(c.frequency_hz, c.stht_mean, color="0.55", ls="-.", lw=1,
+                label="head (mean), study ratio of maxima")
+        ax.set_title(posture_label(post), color=color)
+        _band(ax)
         ax.label_outer()
-    axes[0].legend(fontsize=7)
-    fig.suptitle(f"Subject {an.subject}: seat-to-head transmissibility by location (lock-in)")
+    axes[0].legend(fontsize=6.5, loc="best")
+    _suptitle(fig, f"Subject {an.subject}: seat-to-head transmissibility at forehead, "
+                   "back of head and their mean")
     fig.tight_layout()
     return _png(fig)
 
 
 def fig_postures(an: SessionAnalysis, curves: pd.DataFrame) -> bytes:
-    """Mean head curves of all postures, lock-in and the study's peak ratio side by side."""
-    fig, axes = plt.subplots(1, 2, figsize=(7.6, 3.0), sharey=True)
+    """Mean head curves of all postures, lock-in and the study's ratio of maxima side by side."""
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.4), sharey=True)
     for ax, est in zip(axes, ("lockin", "peak_ratio"), strict=True):
-        for post in an.postures():
+        posts = an.postures()
+        for k, post in enumerate(posts):
             c = _curve(curves, post, est, "head")
-            ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, marker="o", ms=3, capsize=2,
-                        color=POSTURE_COLORS.get(post), label=post)
-        ax.set_title({"lockin": "lock-in", "peak_ratio": "peak ratio (study)"}[est])
-        ax.set_xlabel("frequency (Hz)")
-    axes[0].set_ylabel("head STHT")
-    axes[0].legend()
+            # a small horizontal dodge keeps the error bars of the postures apart
+            dx = 0.04 * (k - (len(posts) - 1) / 2)
+            ax.errorbar(c.frequency_hz + dx, c.stht_mean, c.stht_sd, marker="o", ms=3, capsize=2,
+                        color=POSTURE_COLORS.get(post), label=posture_label(post))
+        ax.set_title(f"estimator: {EST_LABEL[est]}")
+        _band(ax)
+    axes[1].set_ylabel("")
+    axes[0].legend(fontsize=7)
+    _suptitle(fig, f"Subject {an.subject}: head STHT (mean of forehead and back of head) "
+                   "per posture")
     fig.tight_layout()
     return _png(fig)
 
 
 def fig_model(an: SessionAnalysis, curves: pd.DataFrame, mc: ModelCurves) -> bytes:
-    """Measured head STHT (lock-in) beside the model's curves, per posture."""
+    """Measured head STHT (lock-in and study) beside the model's curves, per posture."""
     posts = an.postures()
     fig, axes = _grid(len(posts))
-    styles = {"model (nominal)": ("tab:gray", "-"), "model (subject, true)": ("tab:green", ":")}
     for ax, post in zip(axes, posts, strict=False):
+        color = POSTURE_COLORS.get(post, "tab:gray")
         for label, per in mc.curves.items():
-            color, ls = styles.get(label, ("tab:gray", "-."))
-            ax.plot(mc.freqs_hz, per[post], color=color, ls=ls, lw=1.4, label=label)
+            true = "true" in label
+            ax.plot(mc.freqs_hz, per[post], color=color if true else "0.6",
+                    ls=":" if true else "-", lw=1.4, label=label)
         c = _curve(curves, post, "lockin", "head")
-        ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, color="black", marker="o", ms=3.5,
-                    ls="none", capsize=2, label="measured (lock-in)")
+        ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, color=color, marker="o", ms=3.5,
+                    ls="none", capsize=2, label="measured, lock-in")
         c = _curve(curves, post, "peak_ratio", "head")
-        ax.plot(c.frequency_hz, c.stht_mean, color="tab:red", marker="x", ms=4, ls="none",
-                label="measured (peak ratio)")
-        ax.set_title(post)
-        ax.set_xlabel("frequency (Hz)")
-        ax.set_ylabel("head STHT")
+        ax.plot(c.frequency_hz, c.stht_mean, color=color, marker="x", ms=4, ls="none",
+                label="measured, study ratio of maxima")
+        ax.set_title(posture_label(post), color=color)
+        _band(ax)
         ax.label_outer()
-    axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=6.5, loc="lower right")
+    _suptitle(fig, f"Subject {an.subject}: measured head STHT vs the 4-DOF model")
     fig.tight_layout()
     return _png(fig)
 
 
 def fig_bias(bias: pd.DataFrame) -> bytes:
-    """The study's peak-ratio bias relative to lock-in, per frequency and location."""
-    fig, ax = plt.subplots(figsize=(4.6, 2.8))
+    """The study's ratio-of-maxima bias relative to lock-in, per frequency and location."""
+    fig, ax = plt.subplots(figsize=(5.2, 3.1))
+    shades = {"forehead": "0.55", "backhead": "0.3", "head": "black"}
     for loc in LOCATIONS:
         b = bias[bias.location == loc].sort_values("frequency_hz")
-        color, marker = LOC_STYLE[loc]
-        ax.errorbar(b.frequency_hz, 100 * b.bias_mean, 100 * b.bias_sd.fillna(0), color=color,
-                    marker=marker, ms=3.5, capsize=2, label=loc)
+        ls, marker = LOC_STYLE[loc]
+        ax.errorbar(b.frequency_hz, 100 * b.bias_mean, 100 * b.bias_sd.fillna(0),
+                    color=shades[loc], ls=ls, marker=marker, ms=3.5, capsize=2,
+                    label=LOC_LABEL[loc])
     ax.axhline(0, color="0.4", lw=0.8)
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("peak ratio / lock-in − 1 (%)")
-    ax.set_title("Bias of the study's ratio of maxima")
-    ax.legend()
+    ax.set_xlabel(XLABEL)
+    ax.set_ylabel("ratio of maxima / lock-in − 1 (%)")
+    ax.set_title("Bias of the study's STHT estimator (ratio of maxima) vs lock-in",
+                 fontsize=9.5, fontweight="bold")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def exposure_frame(an: SessionAnalysis) -> pd.DataFrame:
+    """Per usable trial, in recording order: seat Wk r.m.s. (m/s²), VDV (m/s^1.75) over the
+    steady window, that VDV scaled to the whole hold, and the cumulative VDV of the holds."""
+    hold = float(an.settings.get("hold_s", float("nan")))
+    rows = []
+    for r in an.usable():
+        if not math.isfinite(r.seat_vdv):
+            continue
+        # VDV grows as T^(1/4) for a stationary signal: scale the window to the whole hold.
+        scale = (hold / r.window_s) ** 0.25 if math.isfinite(hold) and r.window_s > 0 else 1.0
+        rows.append({"trial_id": r.trial_id, "posture": r.posture,
+                     "frequency_hz": r.frequency_hz, "repeat": r.repeat,
+                     "seat_aw_rms_m_s2": r.seat_aw_rms_m_s2, "seat_vdv": r.seat_vdv,
+                     "seat_crest": r.seat_crest, "hold_vdv": r.seat_vdv * scale})
+    df = pd.DataFrame(rows, columns=["trial_id", "posture", "frequency_hz", "repeat",
+                                     "seat_aw_rms_m_s2", "seat_vdv", "seat_crest", "hold_vdv"])
+    df["cumulative_vdv"] = (df["hold_vdv"] ** 4).cumsum() ** 0.25
+    return df
+
+
+def fig_exposure(an: SessionAnalysis, exp: pd.DataFrame) -> bytes:
+    """Per-trial seat VDV (bars, posture colours) and cumulative VDV against the EU values."""
+    fig, ax = plt.subplots(figsize=(7.6, 3.0))
+    x = np.arange(1, len(exp) + 1)
+    colors = [POSTURE_COLORS.get(p, "tab:gray") for p in exp.posture]
+    ax.bar(x, exp.hold_vdv, color=colors, alpha=0.55, width=0.85)
+    ax.step(x, exp.cumulative_vdv, where="mid", color="black", lw=1.5,
+            label="cumulative VDV of the holds")
+    ymax = max(float(exp.cumulative_vdv.max()) if len(exp) else 0.0, 1.0)
+    for val, name, c in ((VDV_ACTION, "EU action value", "tab:orange"),
+                         (VDV_LIMIT, "EU limit value", "tab:red")):
+        if val < 2.5 * ymax:
+            ax.axhline(val, color=c, ls="--", lw=1, label=f"{name} {val} m/s$^{{1.75}}$")
+    for post in an.postures():
+        ax.bar([0], [0], color=POSTURE_COLORS.get(post), alpha=0.55,
+               label=f"trial VDV, {posture_label(post)}")
+    ax.set_xlim(0.3, len(exp) + 0.7)
+    shown = [v for v in (VDV_ACTION, VDV_LIMIT) if v < 2.5 * ymax]
+    ax.set_ylim(0, 1.08 * max([ymax, float(exp.hold_vdv.max()) if len(exp) else 0.0, *shown]))
+    ax.set_xlabel("Trial (recording order)")
+    ax.set_ylabel("Seat VDV, Wk (m/s$^{1.75}$)")
+    ax.set_title(f"Subject {an.subject}: vibration dose at the seat (ISO 2631-1 Wk)",
+                 fontsize=9.5, fontweight="bold")
+    ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return _png(fig)
 
@@ -239,31 +382,58 @@ def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
     return out
 
 
+def _true(v: Any) -> bool:
+    """A flag column's value as a bool (missing is False)."""
+    return isinstance(v, bool | np.bool_) and bool(v)
+
+
 def summary_table(peaks: pd.DataFrame) -> pd.DataFrame:
-    """The short printed table: head peak per posture by estimator, resonance and reduction."""
+    """The short printed table: head peak per posture by estimator, its frequency, reduction."""
     p = peaks[peaks.location == "head"].set_index(["posture", "estimator"])
     rows = []
     for post in sorted(set(peaks.posture)):
-        def get(est: str, col: str, post: str = post) -> float:
-            return float(p.loc[(post, est), col]) if (post, est) in p.index else float("nan")  # type: ignore[arg-type]
+        def get(est: str, col: str, post: str = post) -> Any:
+            return p.loc[(post, est), col] if (post, est) in p.index else float("nan")
+        edge = _true(get("lockin", "at_band_edge"))
         rows.append({"posture": post, "study": get("peak_ratio", "peak"),
-                     "lockin": get("lockin", "peak"), "h1": get("h1", "peak"),
-                     "f_hz": get("lockin", "resonance_hz"),
-                     "red_study%": get("peak_ratio", "reduction_vs_a0_pct"),
-                     "red_lockin%": get("lockin", "reduction_vs_a0_pct")})
+                     "lock-in": get("lockin", "peak"), "H1": get("h1", "peak"),
+                     "f_peak Hz": f"{float(get('lockin', 'resonance_hz')):.1f}"
+                                  + ("*" if edge else ""),
+                     "red. study %": get("peak_ratio", "reduction_vs_a0_pct")
+                     if post != "a0" else float("nan"),
+                     "red. lock-in %": get("lockin", "reduction_vs_a0_pct")
+                     if post != "a0" else float("nan")})
     return pd.DataFrame(rows)
 
 
-def _table_html(df: pd.DataFrame, fmt: str = "{:.3f}") -> str:
-    return df.to_html(index=False, float_format=lambda v: fmt.format(v), na_rep="–",
-                      border=0, classes="t")
+def _cell(v: Any) -> str:
+    if isinstance(v, bool | np.bool_):
+        return "yes" if v else ""
+    if isinstance(v, float | np.floating):
+        return sig(v)
+    return html.escape(str(v))
 
 
-CSS = """body{font-family:system-ui,sans-serif;max-width:980px;margin:2em auto;color:#222}
-h1{font-size:1.5em}h2{font-size:1.15em;border-bottom:1px solid #ccc;margin-top:1.6em}
-table.t{border-collapse:collapse;font-size:.82em;margin:.5em 0}
-table.t td,table.t th{padding:2px 8px;border-bottom:1px solid #eee;text-align:right}
-img{max-width:100%}.warn{color:#a40}.note{color:#555;font-size:.9em}"""
+def _table_html(df: pd.DataFrame, fmt: str | None = None) -> str:
+    """An HTML table; floats to 4 significant figures unless ``fmt`` is given."""
+    if fmt is not None:
+        df = df.map(lambda v: fmt.format(v) if isinstance(v, float) and math.isfinite(v)
+                    else v)
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
+    body = "".join("<tr>" + "".join(f"<td>{_cell(v)}</td>" for v in row) + "</tr>"
+                   for row in df.itertuples(index=False))
+    return f"<table class='t'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+CSS = """body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222;
+line-height:1.4}h1{font-size:1.5em}h2{font-size:1.15em;border-bottom:1px solid #ccc;
+margin-top:1.6em}table.t{border-collapse:collapse;font-size:.8em;margin:.5em 0}
+table.t td,table.t th{padding:2px 7px;border-bottom:1px solid #eee;text-align:right;
+vertical-align:top}table.t th{border-bottom:1px solid #999;background:#f6f6f6}
+table.t td:first-child,table.t th:first-child{text-align:left}
+figure{margin:1em 0}figcaption{font-size:.85em;color:#444;max-width:860px}
+img{max-width:100%}.warn{color:#a40;font-weight:bold}.note{color:#555;font-size:.88em}
+.summary{background:#f4f7fb;padding:.6em 1em;border-left:4px solid #48c}"""
 
 
 def html_page(title: str, sections: list[tuple[str, str]]) -> str:
@@ -280,6 +450,34 @@ def img(png: bytes, alt: str) -> str:
             f"src='data:image/png;base64,{base64.b64encode(png).decode()}'>")
 
 
+class Figures:
+    """Numbers the figures of a report and wraps each with its caption."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self, png: bytes, caption: str) -> str:
+        """``<figure>`` with the embedded PNG and "Figure N. caption"."""
+        self.n += 1
+        return (f"<figure>{img(png, caption)}<figcaption><b>Figure {self.n}.</b> {caption}"
+                "</figcaption></figure>")
+
+
+def details(summary: str, body: str) -> str:
+    """A collapsed block (long tables)."""
+    return f"<details><summary>{html.escape(summary)}</summary>{body}</details>"
+
+
+def repeat_note(curves: pd.DataFrame) -> str:
+    """How many repeats the error bars stand for."""
+    n = curves["n"].astype(int) if len(curves) else pd.Series([0])
+    lo, hi = int(n.min()), int(n.max())
+    if hi <= 1:
+        return "One repeat per posture and frequency, so no error bars."
+    rng = f"{lo}" if lo == hi else f"{lo}–{hi}"
+    return f"Error bars: ± 1 SD of the {rng} repeats per posture and frequency."
+
+
 @dataclass
 class SessionReport:
     """Paths of what ``write_session_report`` produced, and the printed table."""
@@ -289,6 +487,194 @@ class SessionReport:
     files: list[Path]
     table: pd.DataFrame
     summary: dict[str, Any]
+
+
+def _header(an: SessionAnalysis, n_usable: int) -> str:
+    md = an.metadata
+    ses, sw, pro = md.get("session", {}), md.get("software", {}), md.get("protocol", {})
+    desc = ""
+    text = pro.get("text", "")
+    if text:
+        import tomllib
+
+        try:
+            desc = str(tomllib.loads(text).get("protocol", {}).get("description", ""))
+        except tomllib.TOMLDecodeError:
+            desc = ""
+    by_status: dict[str, int] = {}
+    for r in an.trials:
+        by_status[r.status] = by_status.get(r.status, 0) + 1
+    rows = [("Subject", an.subject),
+            ("Protocol", (an.protocol or "?") + (f": {desc}" if desc else "")),
+            ("Date (start)", ses.get("start_wall_time", "") or "not recorded"),
+            ("Operator", ses.get("operator", "") or "not recorded"),
+            ("Session id", ses.get("session_id", "") or "–"),
+            ("Recorded with", f"{sw.get('name', '?')} {sw.get('version', '')}".strip()
+             + (f", Python {sw['python']}" if sw.get("python") else "")),
+            ("Trials", f"{n_usable} analysed of {len(an.trials)} ("
+             + ", ".join(f"{v} {k}" for k, v in sorted(by_status.items())) + ")"),
+            ("Source file(s)", ", ".join(an.sources))]
+    if "simulation" in md:
+        sim = md["simulation"]
+        rows.append(("Simulated rig", f"yes (subject seed {sim.get('subject_seed', '?')}, "
+                                      f"noise {sig(sim.get('noise_rms_g', 'nan'), 2)} g r.m.s.)"))
+    tab = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>"
+                  for k, v in rows)
+    out = f"<table class='t'>{tab}</table>"
+    if an.sensors:
+        sens = pd.DataFrame([{"sensor": s["placement"],
+                              "configured rate (Hz)": sig(s["configured_hz"]),
+                              "delivered rate (Hz)": sig(s["delivered_hz"]),
+                              "samples": str(s["samples"]), "lost samples": str(s["lost_samples"]),
+                              "lost (%)": fixed(s["lost_pct"], 2)} for s in an.sensors])
+        out += _table_html(sens)
+    if an.truncated:
+        out += ("<p class='warn'>Truncated recording: the session file ends abruptly (the "
+                "recording was interrupted). Only the trials complete in it are analysed.</p>")
+    out += "".join(f"<p class='warn'>Warning: {html.escape(w)}</p>" for w in an.warnings
+                   if "truncated" not in w)
+    return out
+
+
+def _methods(an: SessionAnalysis, curves: pd.DataFrame) -> str:
+    st = an.settings
+    use = an.usable()
+    wins = [r.window_s for r in use if math.isfinite(r.window_s)]
+    fss = [r.fs_hz for r in use if math.isfinite(r.fs_hz)]
+    hold = (f"{sig(st['hold_s'], 3)} s hold" if "hold_s" in st else "hold")
+    settle = (f"the first {sig(st['settle_s'], 3)} s (settling of subject and plate) were "
+              "dropped and " if "settle_s" in st else "")
+    amp = f" of {sig(st['amplitude_mm'], 3)} mm amplitude" if "amplitude_mm" in st else ""
+    win = (f" (median {sig(float(np.median(wins)), 3)} s, at {sig(float(np.median(fss)), 4)} "
+           "Hz)" if wins and fss else "")
+    plate = ("plate sensor" if any(math.isfinite(r.f_plate_hz) for r in use)
+             else "seat sensor (no plate data)")
+    return (
+        f"<p>Each trial is a sinusoidal vertical displacement{amp} at a scheduled frequency. "
+        f"Of every {hold}, {settle}the rest was trimmed to whole cycles of the drive "
+        f"frequency measured on the {plate}{win}. The vertical acceleration of each sensor "
+        "is its acceleration projected on its own gravity direction (the mean acceleration "
+        "vector over the window), minus gravity, so it does not depend on how the patch was "
+        "stuck on. The head signal is the mean of forehead and back of head, which stands "
+        "for the head's centre of mass.</p>"
+        "<p>Seat-to-head transmissibility (STHT) is estimated three ways: "
+        "<b>study (ratio of maxima)</b>, the study's method, max |head| / max |seat|, kept for "
+        "comparability; <b>lock-in</b>, the amplitude (and phase) of head and seat at the "
+        "measured drive frequency by a least-squares sine fit, their ratio; <b>H1</b>, the "
+        "cross-spectral estimate G<sub>sh</sub>/G<sub>ss</sub> at the drive frequency, with "
+        "the coherence γ². Repeats are averaged per posture and frequency; the peak of the "
+        "mean curve and its frequency are reported, with a mark when the peak lies at the edge "
+        "of the tested band (the true resonance may lie outside it). Reductions are "
+        "100·(peak<sub>a0</sub> − peak)/peak<sub>a0</sub>. Exposure is the seat acceleration "
+        "weighted by ISO 2631-1 W<sub>k</sub>: r.m.s. and vibration dose value (VDV) per "
+        f"trial. {repeat_note(curves)}</p>")
+
+
+def _peaks_table(peaks: pd.DataFrame, mc: ModelCurves, label: str) -> pd.DataFrame:
+    p = peaks[peaks.location == "head"].set_index(["posture", "estimator"])
+    per = mc.curves[label]
+    mpk = {post: float(np.max(h)) for post, h in per.items()}
+    rows = []
+    for post in sorted(set(peaks.posture)):
+        def get(est: str, col: str, post: str = post) -> Any:
+            return p.loc[(post, est), col] if (post, est) in p.index else float("nan")
+        f = float(get("lockin", "resonance_hz"))
+        edge = _true(get("lockin", "at_band_edge"))
+        h = per.get(post)
+        mp = float(np.max(h)) if h is not None else float("nan")
+        mf = float(mc.freqs_hz[int(np.argmax(h))]) if h is not None else float("nan")
+        mred = (100 * (mpk["a0"] - mp) / mpk["a0"] if "a0" in mpk and h is not None
+                else float("nan"))
+        red = float(get("lockin", "reduction_vs_a0_pct"))
+
+        def ref(text: str, post: str = post) -> str:
+            return "(reference)" if post == "a0" else text
+        rows.append({
+            "posture": posture_label(post),
+            "peak STHT, study (ratio of maxima)": sig(get("peak_ratio", "peak")),
+            "peak STHT, lock-in": sig(get("lockin", "peak")),
+            "peak STHT, H1": sig(get("h1", "peak")),
+            "frequency of peak (Hz)": f"{f:.1f}" + (" (at band edge)" if edge else ""),
+            "reduction vs a0 (%), study": ref(fixed(get("peak_ratio", "reduction_vs_a0_pct"))),
+            "reduction vs a0 (%), lock-in": ref(fixed(red)),
+            "reduction vs a0 (%), H1": ref(fixed(get("h1", "reduction_vs_a0_pct"))),
+            "model peak STHT": sig(mp), "model resonance (Hz)": fixed(mf, 2),
+            "model reduction (%)": ref(fixed(mred)),
+            "lock-in − model peak (%)": fixed(100 * (float(get("lockin", "peak")) - mp) / mp),
+            "lock-in − model reduction (pp)": fixed(red - mred) if post != "a0" else "–"})
+    return pd.DataFrame(rows)
+
+
+def _plain_summary(an: SessionAnalysis, peaks: pd.DataFrame) -> str:
+    p = peaks[(peaks.location == "head")].set_index(["posture", "estimator"])
+    if ("a0", "lockin") not in p.index:
+        return "<p>No a0 (reference posture) trials: no reductions can be given.</p>"
+    def val(post: str, est: str, col: str) -> Any:
+        return p[col].get((post, est), float("nan"))
+
+    parts = [f"Without backrest (a0) the head STHT peaked at "
+             f"{sig(val('a0', 'lockin', 'peak'), 3)} (lock-in) at "
+             f"{float(val('a0', 'lockin', 'resonance_hz')):.1f} Hz"
+             + (" — at the edge of the tested band"
+                if _true(val("a0", "lockin", "at_band_edge")) else "") + "."]
+    reds = []
+    for post in an.postures():
+        if post == "a0" or (post, "lockin") not in p.index:
+            continue
+        study = val(post, "peak_ratio", "reduction_vs_a0_pct")
+        reds.append(f"{posture_label(post)} "
+                    f"{fixed(val(post, 'lockin', 'reduction_vs_a0_pct'))} %"
+                    + (f" (study method {fixed(study)} %)" if (post, "peak_ratio") in p.index
+                       else ""))
+    if reds:
+        parts.append("Peak reduction vs a0: " + "; ".join(reds) + ".")
+    parts.append(f"{len(an.usable())} of {len(an.trials)} trials analysed.")
+    if an.truncated:
+        parts.append("<span class='warn'>The recording is truncated.</span>")
+    return f"<p class='summary'>{' '.join(parts)}</p>"
+
+
+def _trials_tables(an: SessionAnalysis, trials: pd.DataFrame) -> str:
+    cols = {"trial_id": "trial", "posture": "posture", "frequency_hz": "frequency (Hz)",
+            "repeat": "repeat", "status": "status", "reason": "reason",
+            "f_plate_hz": "measured drive (Hz)", "seat_plate_ratio": "seat/plate amplitude",
+            "flags": "flags", "usable": "analysed"}
+    t = trials[[c for c in cols if c in trials.columns]].copy()
+    if "f_plate_hz" in t and "f_seat_hz" in trials:
+        t["f_plate_hz"] = t["f_plate_hz"].fillna(trials["f_seat_hz"])
+    t["posture"] = [posture_label(p) for p in t["posture"]]
+    t["frequency_hz"] = [fixed(v, 1) for v in t["frequency_hz"]]
+    if "f_plate_hz" in t:
+        t["f_plate_hz"] = [fixed(v, 3) for v in t["f_plate_hz"]]
+    if "seat_plate_ratio" in t:
+        t["seat_plate_ratio"] = [fixed(v, 3) for v in t["seat_plate_ratio"]]
+    t["flags"] = [str(f).replace(";", ", ") if isinstance(f, str) else "" for f in t["flags"]]
+    t = t.rename(columns=cols)
+    bad = t[trials["status"] != "completed"]
+    out = ""
+    if len(bad):
+        out += ("<p>Trials not analysed (skipped, aborted or invalid), with the reason given "
+                "at the time:</p>" + _table_html(bad[["trial", "posture", "frequency (Hz)",
+                                                     "repeat", "status", "reason"]]))
+    else:
+        out += "<p>Every scheduled trial was completed.</p>"
+    out += details(f"All {len(t)} trials (click to open)", _table_html(t))
+    return out
+
+
+def _flags_html(an: SessionAnalysis) -> str:
+    counts: dict[str, list[str]] = {}
+    for r in an.trials:
+        for f in r.flags:
+            counts.setdefault(f, []).append(r.trial_id)
+    if not counts:
+        return "<p>No quality flags were raised.</p>"
+    rows = [{"flag": f, "trials": str(len(ids)),
+             "meaning": FLAG_TEXT.get(f, ""), "which": ", ".join(ids[:8])
+             + (" …" if len(ids) > 8 else "")} for f, ids in sorted(counts.items())]
+    return (_table_html(pd.DataFrame(rows))
+            + "<p class='note'>Flags marked 'trial excluded' remove the trial from the curves; "
+              "the others are reported and the trial is kept.</p>")
 
 
 def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionReport:
@@ -302,6 +688,7 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
     freqs = curves.frequency_hz.to_numpy()
     mc = model_curves(an, float(freqs.min()), float(freqs.max()))
     summary = summary_of(an, curves, peaks, bias, mc)
+    exp = exposure_frame(an)
     files = [out / "trials.csv", out / "curves.csv", out / "summary.json"]
     trials.to_csv(files[0], index=False)
     curves[curves.estimator.isin(["peak_ratio", "lockin", "h1"])].to_csv(files[1], index=False)
@@ -309,43 +696,112 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
     figs = {"fig_locations.png": fig_locations(an, curves),
             "fig_postures.png": fig_postures(an, curves),
             "fig_model.png": fig_model(an, curves, mc),
-            "fig_peak_ratio_bias.png": fig_bias(bias)}
+            "fig_peak_ratio_bias.png": fig_bias(bias),
+            "fig_exposure.png": fig_exposure(an, exp)}
     for name, png in figs.items():
         (out / name).write_bytes(png)
         files.append(out / name)
     table = summary_table(peaks)
+    fig = Figures()
+    rep_note = repeat_note(curves)
 
-    warn = "".join(f"<p class='warn'>{html.escape(w)}</p>" for w in an.warnings)
-    flagged = trials[(trials["flags"] != "") | (trials["status"] != "completed")]
-    cols = [c for c in ("trial_id", "posture", "frequency_hz", "repeat", "status", "reason",
-                        "f_plate_hz", "flags") if c in trials.columns]
+    ref_label = "model (nominal)"
     fb = pd.DataFrame(summary["forehead_minus_backhead"])
-    bias_head = bias[bias.location == "head"]
-    exp = summary["exposure"]
+    if len(fb):
+        fb = pd.DataFrame({"posture": [posture_label(p) for p in fb.posture],
+                           "estimator": [EST_LABEL.get(e, e) for e in fb.estimator],
+                           "mean forehead − back of head": [sig(v, 3) for v in fb.mean_difference],
+                           "largest difference": [sig(v, 3) for v in fb.max_difference],
+                           "at (Hz)": [fixed(v, 1) for v in fb.at_frequency_hz]})
+    bh = bias[bias.location == "head"].sort_values("frequency_hz")
+    bias_tab = pd.DataFrame({"frequency (Hz)": [fixed(v, 1) for v in bh.frequency_hz],
+                             "mean bias (%)": [fixed(100 * v, 2) for v in bh.bias_mean],
+                             "SD (%)": [fixed(100 * v, 2) for v in bh.bias_sd],
+                             "trials": [str(int(v)) for v in bh.n]})
+    model_rows = pd.DataFrame(summary["model"])
+    lk = peaks[(peaks.location == "head") & (peaks.estimator == "lockin")].set_index("posture")
+    mtab = pd.DataFrame([{"model": r["model"], "posture": posture_label(r["posture"]),
+                          "model peak STHT": sig(r["peak"]),
+                          "model resonance (Hz)": fixed(r["resonance_hz"], 2),
+                          "measured peak, lock-in": sig(lk.peak.get(r["posture"])),
+                          "measured frequency of peak (Hz)":
+                              fixed(lk.resonance_hz.get(r["posture"]), 1),
+                          "measured − model peak (%)":
+                              fixed(100 * (lk.peak.get(r["posture"], np.nan) - r["peak"])
+                                    / r["peak"])}
+                         for r in model_rows.to_dict(orient="records")])
+    total = summary["exposure"]["seat_vdv_total"]
+    hold_total = float(exp.cumulative_vdv.iloc[-1]) if len(exp) else float("nan")
+    exp_tab = pd.DataFrame({"trial": exp.trial_id,
+                            "posture": [posture_label(p) for p in exp.posture],
+                            "frequency (Hz)": [fixed(v, 1) for v in exp.frequency_hz],
+                            "Wk r.m.s. (m/s²)": [sig(v, 3) for v in exp.seat_aw_rms_m_s2],
+                            "VDV, window (m/s^1.75)": [sig(v, 3) for v in exp.seat_vdv],
+                            "VDV, whole hold (m/s^1.75)": [sig(v, 3) for v in exp.hold_vdv],
+                            "crest factor": [sig(v, 3) for v in exp.seat_crest],
+                            "cumulative VDV (m/s^1.75)": [sig(v, 3) for v in exp.cumulative_vdv]})
+    verdict = ("below the action value" if hold_total < VDV_ACTION else
+               "<span class='warn'>above the EU action value</span>" if hold_total < VDV_LIMIT
+               else "<span class='warn'>above the EU limit value</span>")
     sections = [
-        ("Session", f"<p>Subject <b>{html.escape(an.subject)}</b>, protocol "
-                    f"<b>{html.escape(an.protocol or '?')}</b>; "
-                    f"{summary['trials']['usable']} usable of {len(an.trials)} trials. "
-                    f"Sources: {html.escape(', '.join(an.sources))}.</p>{warn}"),
-        ("Head peaks per posture", _table_html(table)
-         + "<p class='note'>peak_ratio is the study's ratio of maxima; lockin and h1 are "
-           "unbiased estimators at the measured drive frequency. Reduction is vs a0, in %."
-           "</p>"),
-        ("Curves by location", img(figs["fig_locations.png"], "locations")),
-        ("Postures", img(figs["fig_postures.png"], "postures")),
-        ("Measured vs model", img(figs["fig_model.png"], "model")
-         + _table_html(pd.DataFrame(summary["model"]))),
-        ("Bias of the study's peak ratio", img(figs["fig_peak_ratio_bias.png"], "bias")
-         + _table_html(bias_head, "{:.4f}")),
-        ("Forehead − back of head", _table_html(fb) if len(fb) else "<p>–</p>"),
+        ("Summary", _plain_summary(an, peaks)),
+        ("Session", _header(an, len(an.usable()))),
+        ("Methods", _methods(an, curves)),
+        ("Head STHT peaks per posture",
+         _table_html(_peaks_table(peaks, mc, ref_label))
+         + "<p class='note'>Head = mean of forehead and back of head. Frequency of peak from "
+           "the lock-in curve; '(at band edge)': the peak lies at the lowest or highest tested "
+           "frequency, so the resonance may lie outside the band. Model: 4-DOF human–chair "
+           "model with nominal parameters, peak within the tested band; pp = percentage "
+           "points.</p>"),
+        ("STHT curves",
+         fig(figs["fig_postures.png"],
+             "Head STHT (mean of forehead and back of head) against drive frequency for each "
+             "posture. Left: lock-in estimate; right: the study's ratio of maxima. "
+             + rep_note)
+         + fig(figs["fig_locations.png"],
+               "Forehead (dashed), back of head (dotted) and their mean (solid), lock-in "
+               "estimate, one panel per posture; dash-dot grey: head, study's ratio of maxima. "
+               + rep_note)),
+        ("Measured vs model",
+         fig(figs["fig_model.png"],
+             "Measured head STHT (circles: lock-in, ± 1 SD of repeats; crosses: study's ratio "
+             "of maxima) and the 4-DOF model: nominal parameters (grey)"
+             + (", and the simulated subject's true parameters (dotted)"
+                if "model (subject, true)" in mc.curves else "") + ".")
+         + _table_html(mtab)),
+        ("Forehead vs back of head",
+         (_table_html(fb) if len(fb) else "<p>–</p>")
+         + "<p class='note'>STHT difference forehead − back of head over the tested "
+           "frequencies (mean, and the largest with its frequency). The forehead reads higher "
+           "because the head nods about the neck.</p>"),
+        ("Bias of the study's ratio of maxima",
+         fig(figs["fig_peak_ratio_bias.png"],
+             "Ratio of maxima divided by the lock-in estimate, minus one, per frequency and "
+             "location; error bars ± 1 SD over trials. Noise on the seat maximum pulls the "
+             "ratio toward 1 where the drive is weak (low frequencies); movement spikes and "
+             "harmonics push it up.")
+         + _table_html(bias_tab)),
         ("Exposure (seat, ISO 2631-1 Wk)",
-         f"<p>Total VDV over the analysed windows: {exp['seat_vdv_total'] or float('nan'):.2f}"
-         f" m/s<sup>1.75</sup> (action value {VDV_ACTION}, limit {VDV_LIMIT}).</p>"),
-        ("Peaks, all estimators and locations", _table_html(peaks)),
-        ("Trials not completed or flagged",
-         _table_html(flagged[cols]) if len(flagged) else "<p>None.</p>"),
+         f"<p>Cumulative seat VDV of the holds: <b>{sig(hold_total, 3)} m/s<sup>1.75</sup></b>"
+         f", {verdict} (EU Directive 2002/44/EC: action value {VDV_ACTION}, limit "
+         f"{VDV_LIMIT} m/s<sup>1.75</sup>). Over the analysed steady windows only: "
+         f"{sig(total, 3)} m/s<sup>1.75</sup>. Rest periods carry no vibration.</p>"
+         + fig(figs["fig_exposure.png"],
+               "Seat VDV of each trial (bars, posture colours; steady-window VDV scaled to the "
+               "whole hold as T<sup>1/4</sup>) and the cumulative VDV (Σ VDV<sup>4</sup>)"
+               "<sup>1/4</sup> (line) against the EU action and limit values (dashed, shown "
+               "when within range).")
+         + details("Per-trial exposure (click to open)", _table_html(exp_tab))),
+        ("Trials", _trials_tables(an, trials)),
+        ("Quality flags", _flags_html(an)),
+        ("All peaks (every estimator and location)",
+         details("Table (click to open)", _table_html(peaks.assign(
+             posture=[posture_label(p) for p in peaks.posture],
+             estimator=[EST_LABEL.get(e, e) for e in peaks.estimator])))),
     ]
     page = out / "report.html"
-    page.write_text(html_page(f"STHT session report: {an.subject}", sections))
+    page.write_text(html_page(f"Seat-to-head transmissibility: subject {an.subject}",
+                              sections))
     files.append(page)
     return SessionReport(out, page, files, table, summary)

@@ -196,6 +196,10 @@ class SessionAnalysis:
     trials: list[TrialResult]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+    #: per placement: configured_hz, delivered_hz, samples, lost_samples, lost_pct
+    sensors: list[dict[str, Any]] = field(default_factory=list)
+    #: the hold settings recorded with the trials: hold_s, settle_s, amplitude_mm
+    settings: dict[str, Any] = field(default_factory=dict)
 
     def trials_frame(self) -> pd.DataFrame:
         """The per-trial table."""
@@ -357,11 +361,41 @@ def analyze_session(path: str) -> SessionAnalysis:
             results.append(TrialResult(**meta))
     an = SessionAnalysis(sources=[str(path)], subject=subject_of(metadata, "unknown"),
                          protocol=protocol_of(metadata), metadata=metadata, trials=results,
-                         truncated=bool(session.truncated), warnings=warnings)
+                         truncated=bool(session.truncated), warnings=warnings,
+                         sensors=sensor_table(session, metadata),
+                         settings=hold_settings(records))
     if not an.usable():
         raise AnalysisError(f"{path}: no completed trial could be analysed"
                             + (f" ({'; '.join(warnings)})" if warnings else ""))
     return an
+
+
+def sensor_table(session: Any, metadata: dict[str, dict[str, str]]) -> list[dict[str, Any]]:
+    """Configured and delivered rate (Hz) and lost samples of each placement."""
+    rig = metadata.get("rig", {})
+    rows = []
+    for p in session.placements:
+        st = session.sensor_stats.get(p)
+        if st is None:
+            continue
+        try:
+            conf = float(rig.get(f"{p}.configured_hz", "nan"))
+        except ValueError:
+            conf = float("nan")
+        expected = st.samples + st.lost_samples
+        rows.append({"placement": p, "configured_hz": conf, "delivered_hz": st.delivered_hz,
+                     "samples": st.samples, "lost_samples": st.lost_samples,
+                     "lost_pct": 100.0 * st.lost_samples / expected if expected else 0.0})
+    return rows
+
+
+def hold_settings(records: list[Any]) -> dict[str, Any]:
+    """Hold, settle and amplitude settings recorded with the first completed trial."""
+    for r in records:
+        extra = getattr(r, "extra", None) or {}
+        if r.status == "completed" and extra:
+            return {k: extra[k] for k in ("hold_s", "settle_s", "amplitude_mm") if k in extra}
+    return {}
 
 
 def merge(analyses: list[SessionAnalysis]) -> SessionAnalysis:
@@ -376,4 +410,6 @@ def merge(analyses: list[SessionAnalysis]) -> SessionAnalysis:
                            subject=first.subject, protocol=first.protocol,
                            metadata=first.metadata, trials=list(by_id.values()),
                            truncated=any(a.truncated for a in analyses),
-                           warnings=[w for a in analyses for w in a.warnings])
+                           warnings=[w for a in analyses for w in a.warnings],
+                           sensors=[s for a in analyses for s in a.sensors],
+                           settings=first.settings)

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
+import math
+import textwrap
 from pathlib import Path
 
 import pandas as pd
 import typer
-from rich.console import Console
-from rich.table import Table
-
-console = Console()
 
 
 def _fail(msg: str) -> typer.Exit:
@@ -17,14 +15,40 @@ def _fail(msg: str) -> typer.Exit:
     return typer.Exit(2)
 
 
+def _warn(msg: str) -> None:
+    typer.echo(textwrap.fill(f"warning: {msg}", 80, subsequent_indent="  "), err=True)
+
+
+def _fmt(col: str, v: object) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else ""
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "–"
+        if col == "P" or col.startswith("P "):
+            return "<0.001" if v < 0.001 else f"{v:.3f}"
+        if "%" in col:
+            return f"{v:.1f}".replace("-0.0", "0.0") if round(v, 1) == 0 else f"{v:.1f}"
+        return f"{v:#.4g}".rstrip(".")
+    return str(v)
+
+
+def frame_text(df: pd.DataFrame, title: str, width: int = 80) -> str:
+    """A small table as plain text for an 80-column terminal (floats to 3-4 figures)."""
+    cols = [str(c) for c in df.columns]
+    cells = [[_fmt(c, v) for c, v in zip(cols, row, strict=True)]
+             for row in df.itertuples(index=False)]
+    w = [max([len(c)] + [len(r[i]) for r in cells]) for i, c in enumerate(cols)]
+    line = "  ".join(c.rjust(w[i]) if i else c.ljust(w[i]) for i, c in enumerate(cols))
+    rows = ["  ".join(v.rjust(w[i]) if i else v.ljust(w[i]) for i, v in enumerate(r))
+            for r in cells]
+    rule = "-" * min(width, len(line))
+    return "\n".join([title[:width], rule, line, rule, *rows])
+
+
 def print_frame(df: pd.DataFrame, title: str) -> None:
-    """Print a small table (floats to 3 decimals)."""
-    t = Table(title=title)
-    for c in df.columns:
-        t.add_column(str(c), justify="right")
-    for row in df.itertuples(index=False):
-        t.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in row])
-    console.print(t)
+    """Print a small table, readable in an 80-column terminal."""
+    typer.echo(frame_text(df, title))
 
 
 def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bool) -> None:
@@ -39,20 +63,22 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     out_dir = out or Path("out") / path.stem
     rep = write_session_report(an, out_dir)
     for w in an.warnings:
-        typer.echo(f"warning: {w}", err=True)
-    print_frame(rep.table, f"Head STHT peaks, subject {an.subject}")
+        _warn(w)
     s = rep.summary["trials"]
-    typer.echo(f"{s['usable']} usable of {s['total']} trials; flags: {s['flags'] or 'none'}")
+    print_frame(rep.table, f"Subject {an.subject}, protocol {an.protocol or '?'}: "
+                           "head STHT peak per posture")
+    typer.echo("f_peak from lock-in (* at band edge); red. = peak reduction vs a0")
+    flags = ", ".join(f"{k} {v}" for k, v in sorted(s["flags"].items())) or "none"
+    typer.echo(textwrap.fill(f"{s['usable']} of {s['total']} trials analysed; flags: {flags}",
+                             80, subsequent_indent="  "))
     if rerun is not None or rerun_view:
         _rerun(path, an, rerun, rerun_view)
     typer.echo(f"report: {rep.html}")
 
 
 def _rerun(path: Path, an: object, rerun: Path | None, view: bool) -> None:
-    import importlib
-
     try:
-        rerun_export = importlib.import_module("analysis.rerun_export")
+        from analysis import rerun_export
     except ImportError:
         raise _fail("the Rerun export is not available in this installation") from None
     from daq.session import open_session
@@ -61,10 +87,12 @@ def _rerun(path: Path, an: object, rerun: Path | None, view: bool) -> None:
     rerun_export.export_session(open_session(path), an, target)
     typer.echo(f"rerun recording: {target}")
     if view:
-        import subprocess
-        import sys
-
-        subprocess.Popen([sys.executable, "-m", "rerun", str(target)])
+        try:
+            rerun_export.open_viewer(target)
+        except OSError as exc:
+            _warn(f"could not open the Rerun viewer ({exc}); open {target} with `rerun`")
+            return
+        typer.echo("opened in the Rerun viewer (bound to 127.0.0.1)")
 
 
 def register(app: typer.Typer) -> None:
@@ -94,7 +122,11 @@ def register(app: typer.Typer) -> None:
         except GroupError as exc:
             raise _fail(str(exc)) from None
         rep = write_group_report(g, out)
-        print_frame(rep.table, f"Head peak vs a0 across {g.n_subjects} subjects")
+        for w in g.warnings:
+            _warn(w)
+        print_frame(rep.table, f"Head STHT peak vs a0 across {g.n_subjects} subjects "
+                               f"(protocol {g.protocol or '?'})")
+        typer.echo("red. = mean peak reduction vs a0 with 95 % CI; P: Wilcoxon, paired t")
         typer.echo(f"report: {rep.html}")
 
     @app.command("demo")

@@ -36,7 +36,7 @@ def _other_mcap(path: Path) -> Path:
         sid = w.register_schema("x", "jsonschema", b"{}")
         cid = w.register_channel("/chatter", "json", sid)
         w.add_message(cid, 1, b"{}", 1)
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     return path
 
 
@@ -62,3 +62,29 @@ def test_session_without_head_sensors_exit_2(tmp_path: Path) -> None:
     res = runner.invoke(app, ["session", str(path), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2
     assert "forehead" in res.output
+
+
+def test_printed_summary_fits_80_columns(tmp_path: Path) -> None:
+    path = write_session(tmp_path / "s.mcap", _transfer, freqs=(2.0, 3.0))
+    res = runner.invoke(app, ["session", str(path), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    # the report's path is as long as the temp dir; everything else fits 80 columns
+    lines = [ln for ln in res.output.splitlines() if not ln.startswith("report: ")]
+    assert max(len(line) for line in lines) <= 80
+    assert "20.000" not in res.output  # reductions to one decimal
+    assert "20.0" in res.output  # 1.2 vs 1.5: a 20 % reduction
+
+
+def test_rerun_view_opens_through_open_viewer(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import analysis.rerun_export as rx
+
+    opened: list[Path] = []
+    monkeypatch.setattr(rx, "open_viewer", lambda p: opened.append(Path(p)))
+    path = write_session(tmp_path / "s.mcap", _transfer, freqs=(2.0,), postures=("a0",))
+    rrd = tmp_path / "s.rrd"
+    res = runner.invoke(app, ["session", str(path), "--out", str(tmp_path / "o"),
+                              "--rerun", str(rrd), "--rerun-view"])
+    assert res.exit_code == 0, res.output
+    assert opened == [rrd]
+    assert rrd.stat().st_size > 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -40,13 +41,15 @@ def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Pa
     g = analyze_group([str(p) for p in cohort], fit_model=False)
     t = g.tests[(g.tests.estimator == "lockin") & (g.tests.location == "head")]
     t = t.set_index("posture")
-    assert t.loc["a1", "mean_reduction_pct"] == pytest.approx(20, abs=2)
-    assert t.loc["a2", "mean_reduction_pct"] == pytest.approx(10, abs=2)
-    assert t.loc["a1", "wilcoxon_p"] < 0.05
-    assert t.loc["a1", "ttest_p"] < 0.01
-    assert t.loc["a2", "ttest_p"] < 0.01
-    assert t.loc["a3", "ttest_p"] > 0.01
-    assert t.loc["a1", "reduction_ci_low"] < 20 < t.loc["a1", "reduction_ci_high"]
+    v: dict[str, dict[str, float]] = {c: {str(k): float(x) for k, x in t[c].items()}
+                                      for c in t.columns if t[c].dtype.kind == "f"}
+    assert v["mean_reduction_pct"]["a1"] == pytest.approx(20, abs=2)
+    assert v["mean_reduction_pct"]["a2"] == pytest.approx(10, abs=2)
+    assert v["wilcoxon_p"]["a1"] < 0.05
+    assert v["ttest_p"]["a1"] < 0.01
+    assert v["ttest_p"]["a2"] < 0.01
+    assert v["ttest_p"]["a3"] > 0.01
+    assert v["reduction_ci_low"]["a1"] < 20 < v["reduction_ci_high"]["a1"]
     rep = write_group_report(g, tmp_path)
     peaks = pd.read_csv(tmp_path / "subject_peaks.csv")
     assert list(peaks.columns) == ["subject", "posture", "estimator", "location", "peak",
@@ -56,7 +59,17 @@ def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Pa
     for key in ("posture", "vs", "estimator", "location", "wilcoxon_p", "ttest_p", "cohen_dz"):
         assert key in first
     assert len(js["pearson"]["lockin"]["r"]) == 4
-    assert rep.html.exists()
+    page = rep.html.read_text()
+    summary = page.split("<h2>Cohort</h2>")[0]
+    # the plain-language summary names the drawn reductions and their significance
+    a1 = summary.split("<b>a1 head</b>")[1].split("</li>")[0]
+    assert float(re.search(r"reduced by (-?[\d.]+) %", a1).group(1)) == pytest.approx(20, abs=2)  # type: ignore[union-attr]
+    assert "not significant" not in a1
+    a3 = summary.split("<b>a3 waist back</b>")[1].split("</li>")[0]
+    assert "not significant" in a3
+    for text in ("Wilcoxon", "Cohen", "Holm", "95 % CI", "Figure 2."):
+        assert text in page, text
+    assert list(rep.table.estimator.unique()) == ["study", "lock-in"]
 
 
 def test_mixed_protocols_refused(cohort: list[Path], tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -74,8 +75,15 @@ def test_report_outputs(session_file: Path, tmp_path: Path) -> None:
     assert summary["subject"] == "S01"
     html = rep.html.read_text()
     assert "data:image/png;base64," in html
-    assert "peak ratio" in html.lower()
-    for name in ("fig_locations.png", "fig_postures.png", "fig_model.png"):
+    # the study's estimator is reported beside the better ones, under readable names
+    for text in ("peak STHT, study (ratio of maxima)", "peak STHT, lock-in", "peak STHT, H1",
+                 "a0 no backrest", "a1 head", "Methods", "Figure 1.", "(at band edge)"):
+        assert text in html, text
+    # numbers to a few significant figures, never a float's full repr
+    assert not re.search(r"<td>[^<]*\d\.\d{5,}", html)
+    assert rep.table["posture"].tolist() == ["a0", "a1"]
+    for name in ("fig_locations.png", "fig_postures.png", "fig_model.png",
+                 "fig_exposure.png"):
         assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
 
 
