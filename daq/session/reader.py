@@ -3,8 +3,11 @@
 The reader walks the file's records in order (as mcap's ``NonSeekingReader`` does) instead of
 trusting the summary at the end, because a crashed recording has no summary: it keeps every
 complete, CRC-valid chunk and stops at the first incomplete or damaged record, setting
-``truncated``. Sample batches are decoded with one ``np.frombuffer`` per array into arrays
-preallocated from the first pass, so a 3 h session reads in seconds.
+``truncated``. The message index records after each chunk say where its messages are, so
+no Python runs per message: raw/preview chunks are not even decompressed when the file is
+opened, ``samples(p)`` decompresses only the chunks of ``p`` and copies each chunk's batches
+with one join per array into arrays preallocated from the first pass (docs/session-format.md,
+"Chunks"). A chunk without its indexes (a cut file) is walked record by record.
 """
 
 from __future__ import annotations
@@ -29,10 +32,11 @@ from daq.stream import Event, Health, RawChunk
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 4, 5, 6
-_OP_ATTACHMENT, _OP_METADATA = 9, 12
+_OP_MESSAGE_INDEX, _OP_ATTACHMENT, _OP_METADATA = 7, 9, 12
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQII")
+_SB_HEAD_SIZE = 20
 # A record longer than this is garbage from a damaged file, not a real record.
 _MAX_RECORD = 1 << 31
 
@@ -107,6 +111,14 @@ class SensorStats:
 class _Chunk:
     offset: int  #: offset of the chunk record's body in the file
     length: int
+    #: Every message of the chunk in record order: channel ids and offsets of the message
+    #: records in the decompressed chunk (from the message indexes, or a walk of the records).
+    cids: np.ndarray[Any, np.dtype[np.uint16]] = field(
+        default_factory=lambda: np.empty(0, np.uint16))
+    offsets: np.ndarray[Any, np.dtype[np.int64]] = field(
+        default_factory=lambda: np.empty(0, np.int64))
+    channels: frozenset[int] = frozenset()
+    verified: bool = False  #: decompressed and CRC-checked by the scan
 
 
 def _parse(cls: Any, body: bytes | memoryview) -> Any:
@@ -154,7 +166,11 @@ class Session:
         return (self.end_ns - self.start_ns) / 1e9
 
     def samples(self, placement: str) -> SampleTable:
-        """Every decoded sample of ``placement``, in file order, as contiguous arrays."""
+        """Every decoded sample of ``placement``, in file order, as contiguous arrays.
+
+        Only chunks holding batches of this placement are decompressed, and each chunk's
+        batches are copied with one join per array, not one numpy call per batch.
+        """
         stats = self.sensor_stats.get(placement)
         if stats is None:
             return SampleTable(np.empty(0, np.int64), {}, np.empty(0, np.int64))
@@ -166,19 +182,62 @@ class Session:
         col = {name: i for i, name in enumerate(names)}
         pos = 0
         wanted = self._ids(schemas.SAMPLES_PREFIX + placement)
-        for _cid, _lt, _pt, buf, start, _end in self._messages(wanted):
-            first, t, batch_names, values = schemas.decode_samples(buf, start)
-            n = t.shape[0]
-            if pos + n > total:  # only if the file changed under us
-                break
-            t_ns[pos : pos + n] = t
-            index[pos : pos + n] = np.arange(first, first + n)
-            if batch_names == names:
-                block[:, pos : pos + n] = values
-            else:
-                for j, name in enumerate(batch_names):
-                    block[col[name], pos : pos + n] = values[j]
-            pos += n
+        with open(self.path, "rb") as f:
+            for chunk in self._chunks:
+                if chunk.channels.isdisjoint(wanted):
+                    continue
+                # In a version-2 file the chunk holds only this placement's batches.
+                sel = (np.arange(chunk.cids.size) if chunk.channels <= wanted
+                       else np.flatnonzero(np.isin(chunk.cids, list(wanted))))
+                data = self._chunk_data(f, chunk)
+                raw = np.frombuffer(data, dtype=np.uint8)
+                body = chunk.offsets[sel] + 31
+                n = _gather(raw, body + 12, "<u4").astype(np.int64)
+                got = int(n.sum())
+                if pos + got > total:  # only if the file changed under us
+                    break
+                first = _gather(raw, body + 4, "<i8")
+                names_len = _gather(raw, body + 18, "<u2").astype(np.int64)
+                ncols = _gather(raw, body + 16, "<u2").astype(np.int64)
+                t_at = (body + _SB_HEAD_SIZE + names_len).tolist()
+                counts = n.tolist()
+                mv = memoryview(data)
+                # Copy each batch's arrays by slicing: one join per array and chunk (batches
+                # of one placement sit back to back), no per-element gather.
+                t = np.frombuffer(
+                    b"".join([mv[a : a + 8 * m] for a, m in zip(t_at, counts, strict=True)]),
+                    dtype="<i8")
+                delta = _gather(raw, body, "<u4") == _SB_V2_U32
+                if delta.any():
+                    # Version 2: differences, each batch's first one absolute. A cumulative
+                    # sum over the chunk minus its value before each batch rebuilds them.
+                    c = np.cumsum(np.where(np.repeat(delta, n), t, 0), dtype=np.int64)
+                    before = np.concatenate([[0], c[np.cumsum(n)[:-1] - 1]])
+                    t = np.where(np.repeat(delta, n), c - np.repeat(before, n), t)
+                t_ns[pos : pos + got] = t
+                index[pos : pos + got] = (np.repeat(first - (np.cumsum(n) - n), n)
+                                          + np.arange(got))
+                uniform = bool((names_len == names_len[0]).all()
+                               and (ncols == len(names)).all())
+                if uniform and n.size > 1:  # the same column names in every batch
+                    fields = raw[(body + _SB_HEAD_SIZE)[:, None] + np.arange(names_len[0])]
+                    uniform = bool((fields == fields[0]).all())
+                batch_names = (schemas.samples_header(data, int(body[0]))[2]
+                               if uniform else ())
+                if uniform and batch_names == names:
+                    for j in range(len(names)):
+                        block[j, pos : pos + got] = np.frombuffer(b"".join(
+                            [mv[a + (8 + 4 * j) * m : a + (12 + 4 * j) * m]
+                             for a, m in zip(t_at, counts, strict=True)]), dtype="<f4")
+                else:  # mixed column sets: one batch at a time
+                    p = pos
+                    for b in range(n.size):
+                        _f, t, bn, values = schemas.decode_samples(data, int(body[b]))
+                        for j, name in enumerate(bn):
+                            block[col[name], p : p + t.shape[0]] = values[j]
+                        p += t.shape[0]
+                mv.release()
+                pos += got
         return SampleTable(t_ns[:pos], {name: block[i, :pos] for name, i in col.items()},
                            index[:pos])
 
@@ -223,46 +282,71 @@ class Session:
             raise SessionFileError(f"{self.path} is not an MCAP file, so not a session file")
         pos = len(_MAGIC)
         seen_header = False
-        while True:
-            if pos + _REC.size > size:
-                self._fail("file ends in the middle of a record")
-                break
-            opcode, length = _REC.unpack_from(mm, pos)
-            body_at = pos + _REC.size
-            if length > _MAX_RECORD or body_at + length > size:
-                self._fail("file ends in the middle of a record")
-                break
-            body = memoryview(mm)[body_at : body_at + length]
-            try:
-                if not seen_header:
-                    if opcode != _OP_HEADER:
-                        raise SessionFileError(f"{self.path} is a damaged MCAP file (no header)")
-                    self._check_header(_parse(Header, body))
-                    seen_header = True
-                elif opcode == _OP_CHUNK:
-                    chunk = _Chunk(body_at, length)
-                    self._scan_chunk(self._decompress(body))
-                    self._chunks.append(chunk)
-                elif opcode == _OP_METADATA:
-                    rec = _parse(Metadata, body)
-                    self.metadata[rec.name] = dict(rec.metadata)
-                elif opcode == _OP_ATTACHMENT:
-                    rec = _parse(Attachment, body)
-                    self.attachments[rec.name] = bytes(rec.data)
-                    self.attachment_media_types[rec.name] = str(rec.media_type)
-                elif opcode == _OP_FOOTER:
-                    end = body_at + length
-                    if mm[end : end + len(_MAGIC)] != _MAGIC:
-                        self._fail("the closing magic bytes are missing")
+        # A chunk is processed once the record after its message indexes is complete, so that
+        # a cut in the middle of the indexes falls back to walking the chunk's records.
+        pending: tuple[_Chunk, mmap.mmap] | None = None
+        indexes: list[tuple[int, np.ndarray[Any, Any]]] = []
+        try:
+            while True:
+                if pos + _REC.size > size:
+                    self._fail("file ends in the middle of a record")
                     break
-            except SessionFileError:
-                raise
-            except Exception as exc:  # damaged bytes: keep what was read before them
-                self._fail(f"damaged record at byte {pos}: {exc}")
-                break
-            finally:
-                body.release()
-            pos = body_at + length
+                opcode, length = _REC.unpack_from(mm, pos)
+                body_at = pos + _REC.size
+                if length > _MAX_RECORD or body_at + length > size:
+                    self._fail("file ends in the middle of a record")
+                    break
+                body = memoryview(mm)[body_at : body_at + length]
+                try:
+                    if opcode == _OP_MESSAGE_INDEX and pending is not None:
+                        cid, rlen = struct.unpack_from("<HI", body, 0)
+                        pairs = np.frombuffer(body, dtype="<u8", count=rlen // 8, offset=6)
+                        indexes.append((cid, pairs.reshape(-1, 2).copy()))
+                        pos = body_at + length
+                        continue
+                    if pending is not None:
+                        self._index_chunk(*pending, indexes)
+                        self._chunks.append(pending[0])
+                        pending, indexes = None, []
+                    if not seen_header:
+                        if opcode != _OP_HEADER:
+                            raise SessionFileError(
+                                f"{self.path} is a damaged MCAP file (no header)")
+                        self._check_header(_parse(Header, body))
+                        seen_header = True
+                    elif opcode == _OP_CHUNK:
+                        pending = (_Chunk(body_at, length), mm)
+                    elif opcode == _OP_CHANNEL:  # version 2 writes them between chunks
+                        ch = _parse(Channel, body)
+                        self._topics[ch.id] = ch.topic
+                    elif opcode == _OP_METADATA:
+                        rec = _parse(Metadata, body)
+                        self.metadata[rec.name] = dict(rec.metadata)
+                    elif opcode == _OP_ATTACHMENT:
+                        rec = _parse(Attachment, body)
+                        self.attachments[rec.name] = bytes(rec.data)
+                        self.attachment_media_types[rec.name] = str(rec.media_type)
+                    elif opcode == _OP_FOOTER:
+                        end = body_at + length
+                        if mm[end : end + len(_MAGIC)] != _MAGIC:
+                            self._fail("the closing magic bytes are missing")
+                        break
+                except SessionFileError:
+                    raise
+                except Exception as exc:  # damaged bytes: keep what was read before them
+                    pending = None
+                    self._fail(f"damaged record at byte {pos}: {exc}")
+                    break
+                finally:
+                    body.release()
+                pos = body_at + length
+            if pending is not None:  # the file ends inside or right after this chunk's indexes
+                self._index_chunk(pending[0], pending[1], None)
+                self._chunks.append(pending[0])
+        except SessionFileError:
+            raise
+        except Exception as exc:
+            self._fail(f"damaged chunk before byte {pos}: {exc}")
 
     def _check_header(self, header: Any) -> None:
         self.library = str(header.library)
@@ -272,7 +356,7 @@ class Session:
                 f"{self.path} is an MCAP file written by {writer}, not a wbv-lab session file"
             )
 
-    def _decompress(self, body: memoryview) -> bytes:
+    def _decompress(self, body: memoryview, *, check: bool = True) -> bytes:
         _s, _e, usize, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
         compression = bytes(body[_CHUNK_HEAD.size : _CHUNK_HEAD.size + clen]).decode()
         at = _CHUNK_HEAD.size + clen
@@ -284,74 +368,190 @@ class Session:
             data = bytes(records)
         else:
             raise ValueError(f"unsupported chunk compression {compression!r}")
-        if len(data) != usize or (crc and zlib.crc32(data) != crc):
+        if len(data) != usize or (check and crc and zlib.crc32(data) != crc):
             raise ValueError("chunk CRC mismatch")
         return data
 
-    def _scan_chunk(self, data: bytes) -> None:
+    def _index_chunk(
+        self, chunk: _Chunk, mm: mmap.mmap,
+        indexes: list[tuple[int, np.ndarray[Any, Any]]] | None,
+    ) -> None:
+        """Find the chunk's messages, then read its events and health and count its batches.
+
+        With the message indexes that follow the chunk this costs a few numpy calls per
+        chunk, and a chunk of raw bytes and preview only (format version 2) is not even
+        decompressed; without indexes (a cut file) the chunk's records are walked one by one.
+        """
+        lazy = bool(indexes) and all(
+            self._topics.get(c, "").startswith((schemas.RAW_PREFIX, schemas.PREVIEW_PREFIX))
+            for c, _p in indexes or ())
+        if lazy and indexes:
+            start, end = struct.unpack_from("<QQ", mm, chunk.offset)
+            cids = np.concatenate([np.full(len(p), c, dtype=np.uint16) for c, p in indexes])
+            offs = np.concatenate([p[:, 1] for _c, p in indexes]).astype(np.int64)
+            order = np.argsort(offs, kind="stable")
+            chunk.cids, chunk.offsets = cids[order], offs[order]
+            chunk.channels = frozenset(c for c, _p in indexes)
+            self.start_ns = start if self.start_ns is None else min(self.start_ns, start)
+            self.end_ns = end if self.end_ns is None else max(self.end_ns, end)
+            return
+        with memoryview(mm)[chunk.offset : chunk.offset + chunk.length] as body:
+            data = self._decompress(body)
+        chunk.verified = True
+        cids, offsets = self._walk(data) if not indexes else self._from_indexes(data, indexes)
+        chunk.cids, chunk.offsets = cids, offsets
+        chunk.channels = frozenset(np.unique(cids).tolist())
+        if offsets.size == 0:
+            return
+        raw = np.frombuffer(data, dtype=np.uint8)
+        log_t = _gather(raw, offsets + 15, "<u8").astype(np.int64)
+        pub_t = _gather(raw, offsets + 23, "<u8").astype(np.int64)
+        lo, hi = int(log_t.min()), int(max(log_t.max(), pub_t.max()))
+        self.start_ns = lo if self.start_ns is None else min(self.start_ns, lo)
+        self.end_ns = hi if self.end_ns is None else max(self.end_ns, hi)
+        ends = offsets + 9 + _gather(raw, offsets + 1, "<u8").astype(np.int64)
+        for cid in np.unique(cids).tolist():
+            topic = self._topics.get(cid)
+            sel = np.flatnonzero(cids == cid)
+            if topic is None:
+                raise ValueError(f"message on unknown channel {cid}")
+            if topic.startswith(schemas.SAMPLES_PREFIX):
+                self._count_batches(topic[len(schemas.SAMPLES_PREFIX):], raw, offsets[sel],
+                                    log_t[sel], pub_t[sel])
+            elif topic in (schemas.EVENTS_TOPIC, schemas.HEALTH_TOPIC):
+                decode = (schemas.decode_event if topic == schemas.EVENTS_TOPIC
+                          else schemas.decode_health)
+                out: list[Any] = self.events if topic == schemas.EVENTS_TOPIC else self.health
+                for start, end in zip((offsets[sel] + 31).tolist(), ends[sel].tolist(),
+                                      strict=True):
+                    out.append(decode(data[start:end]))
+
+    def _walk(self, data: bytes) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+        """Channel ids and offsets of the messages of a chunk, walking its records."""
+        cids: list[int] = []
+        offs: list[int] = []
         pos, size = 0, len(data)
-        samples_ids = {c for c, t in self._topics.items() if t.startswith(schemas.SAMPLES_PREFIX)}
-        while pos < size:
+        while pos + _REC.size <= size:
             opcode, length = _REC.unpack_from(data, pos)
             body = pos + _REC.size
+            if body + length > size:
+                raise ValueError("record runs past the end of its chunk")
             if opcode == _OP_MESSAGE:
-                cid, _seq, log_time, publish_time = _MSG.unpack_from(data, body)
-                start, end = body + _MSG.size, body + length
-                if self.start_ns is None or log_time < self.start_ns:
-                    self.start_ns = log_time
-                if self.end_ns is None or publish_time > self.end_ns:
-                    self.end_ns = max(publish_time, log_time)
-                if cid in samples_ids:
-                    self._count_batch(cid, data, start, log_time, publish_time)
-                else:
-                    topic = self._topics.get(cid)
-                    if topic == schemas.EVENTS_TOPIC:
-                        self.events.append(schemas.decode_event(data[start:end]))
-                    elif topic == schemas.HEALTH_TOPIC:
-                        self.health.append(schemas.decode_health(data[start:end]))
-                    elif topic is None:
-                        raise ValueError(f"message on unknown channel {cid}")
+                cids.append(_MSG.unpack_from(data, body)[0])
+                offs.append(pos)
             elif opcode == _OP_CHANNEL:
                 ch = _parse(Channel, data[body : body + length])
                 self._topics[ch.id] = ch.topic
-                if ch.topic.startswith(schemas.SAMPLES_PREFIX):
-                    samples_ids.add(ch.id)
             pos = body + length
+        return np.array(cids, dtype=np.uint16), np.array(offs, dtype=np.int64)
 
-    def _count_batch(self, cid: int, data: bytes, start: int, first_t: int, last_t: int) -> None:
-        placement = self._topics[cid][len(schemas.SAMPLES_PREFIX) :]
+    def _from_indexes(
+        self, data: bytes, indexes: list[tuple[int, np.ndarray[Any, Any]]]
+    ) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+        """Channel ids and offsets of a chunk's messages in record order, from its indexes."""
+        cids = np.concatenate([np.full(len(p), c, dtype=np.uint16) for c, p in indexes])
+        offs = np.concatenate([p[:, 1] for _c, p in indexes]).astype(np.int64)
+        order = np.argsort(offs, kind="stable")
+        cids, offs = cids[order], offs[order]
+        # Channel records sit in the chunk before the first message of their channel.
+        first = int(offs[0]) if offs.size else len(data)
+        if first or any(c not in self._topics for c in np.unique(cids).tolist()):
+            pos = 0
+            while pos < len(data):
+                opcode, length = _REC.unpack_from(data, pos)
+                body = pos + _REC.size
+                if opcode == _OP_CHANNEL:
+                    ch = _parse(Channel, data[body : body + length])
+                    self._topics[ch.id] = ch.topic
+                    pos = body + length
+                elif opcode == _OP_MESSAGE:
+                    # Skip ahead to the next record that is not an indexed message.
+                    nxt = np.searchsorted(offs, pos, side="right")
+                    pos = body + length
+                    while nxt < offs.size and offs[nxt] == pos:
+                        (ln,) = struct.unpack_from("<Q", data, pos + 1)
+                        pos += _REC.size + ln
+                        nxt += 1
+                else:
+                    pos = body + length
+        if offs.size and (int(offs[-1]) + 31 > len(data) or data[int(offs[0])] != _OP_MESSAGE):
+            raise ValueError("message index does not match its chunk")
+        return cids, offs
+
+    def _count_batches(self, placement: str, raw: np.ndarray[Any, Any],
+                       offsets: np.ndarray[Any, Any], first_t: np.ndarray[Any, Any],
+                       last_t: np.ndarray[Any, Any]) -> None:
         st = self.sensor_stats.get(placement)
         if st is None:
             st = self.sensor_stats[placement] = SensorStats(placement)
-        first_index, n, names, _ = schemas.samples_header(data, start)
-        expected = st.samples_end if st.batches else first_index
-        if first_index > expected:
-            st.lost_samples += first_index - expected
-        st.samples_end = max(expected, first_index + n)
-        st.batches += 1
-        st.samples += n
-        if names != st.column_names:
-            st.column_names = st.column_names + tuple(c for c in names if c not in st.column_names)
+        body = offsets + 31
+        if not np.isin(_gather(raw, body, "<u4"), _SB_MAGICS_U32).all():
+            raise ValueError("not a sample batch message")
+        first_index = _gather(raw, body + 4, "<i8")
+        n = _gather(raw, body + 12, "<u4").astype(np.int64)
+        names_len = _gather(raw, body + 18, "<u2")
+        if (names_len == names_len[0]).all():
+            fields = raw[(body + _SB_HEAD_SIZE)[:, None] + np.arange(int(names_len[0]))]
+            distinct = sorted(np.unique(fields, axis=0, return_index=True)[1].tolist())
+        else:  # rare: column sets of different widths, look at every batch
+            distinct = list(range(body.size))
+        for j in distinct:
+            _f, _n, names, _ = schemas.samples_header(raw.data, int(body[j]))
+            if names != st.column_names:
+                st.column_names = st.column_names + tuple(
+                    c for c in names if c not in st.column_names)
+        # Lost samples: gaps between one batch's end and the next one's first index.
+        prev_end = np.maximum.accumulate(first_index + n)
+        expected = np.empty_like(first_index)
+        expected[0] = st.samples_end if st.batches else first_index[0]
+        expected[1:] = prev_end[:-1]
+        if st.batches:
+            expected[1:] = np.maximum(expected[1:], st.samples_end)
+        st.lost_samples += int(np.clip(first_index - expected, 0, None).sum())
+        st.samples_end = max(int(expected.max()), int(prev_end[-1]))
+        st.batches += int(n.size)
+        st.samples += int(n.sum())
         if st.first_t_ns is None:
-            st.first_t_ns = first_t
-        st.last_t_ns = last_t if st.last_t_ns is None else max(st.last_t_ns, last_t)
+            st.first_t_ns = int(first_t[0])
+        lt = int(last_t.max())
+        st.last_t_ns = lt if st.last_t_ns is None else max(st.last_t_ns, lt)
+
+    def _chunk_data(self, f: Any, chunk: _Chunk) -> bytes:
+        f.seek(chunk.offset)
+        # The scan checked the CRC of every chunk it decompressed.
+        return self._decompress(memoryview(f.read(chunk.length)), check=not chunk.verified)
 
     def _messages(
         self, wanted: set[int] | None
     ) -> Iterator[tuple[int, int, int, bytes, int, int]]:
         with open(self.path, "rb") as f:
             for chunk in self._chunks:
-                f.seek(chunk.offset)
-                data = self._decompress(memoryview(f.read(chunk.length)))
-                pos, size = 0, len(data)
-                while pos < size:
-                    opcode, length = _REC.unpack_from(data, pos)
-                    body = pos + _REC.size
-                    if opcode == _OP_MESSAGE:
-                        cid, _seq, log_time, publish_time = _MSG.unpack_from(data, body)
-                        if wanted is None or cid in wanted:
-                            yield cid, log_time, publish_time, data, body + _MSG.size, body + length
-                    pos = body + length
+                if wanted is not None and chunk.channels.isdisjoint(wanted):
+                    continue
+                sel = (np.arange(chunk.cids.size) if wanted is None or chunk.channels <= wanted
+                       else np.flatnonzero(np.isin(chunk.cids, list(wanted))))
+                try:
+                    data = self._chunk_data(f, chunk)
+                except (ValueError, zstandard.ZstdError) as exc:
+                    # A damaged chunk the scan did not decompress: keep what came before it.
+                    self._fail(f"damaged chunk at byte {chunk.offset}: {exc}")
+                    return
+                for cid, off in zip(chunk.cids[sel].tolist(), chunk.offsets[sel].tolist(),
+                                    strict=True):
+                    length, _c, _seq, log_time, publish_time = _MSG_AT.unpack_from(data, off + 1)
+                    yield cid, log_time, publish_time, data, off + 31, off + 9 + length
+
+
+_MSG_AT = struct.Struct("<QHIQQ")
+_SB_MAGICS_U32 = [int.from_bytes(m, "little") for m in schemas.SB_MAGICS]
+_SB_V2_U32 = _SB_MAGICS_U32[0]
+
+
+def _gather(raw: np.ndarray[Any, Any], at: np.ndarray[Any, Any], dtype: str) -> Any:
+    """Values of ``dtype`` at the (unaligned) byte offsets ``at`` of a uint8 buffer."""
+    width = np.dtype(dtype).itemsize
+    idx = np.asarray(at, dtype=np.int64)[:, None] + np.arange(width)
+    return raw[idx].copy().view(dtype).reshape(-1)
 
 
 def build_trials(events: list[Event], *, truncated: bool = False) -> list[TrialRecord]:

@@ -19,7 +19,7 @@ from daq.stream import SAMPLE_UNITS, Event, Health
 
 #: Identifies our files: the MCAP header's ``library`` field starts with this.
 LIBRARY_PREFIX = "wbv-lab-daq-session"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 PROFILE = ""
 
 RAW_PREFIX = "/raw/"
@@ -30,17 +30,23 @@ HEALTH_TOPIC = "/health"
 
 #: Message encodings of our two custom binary channels (no schema record: self-described).
 RAW_ENCODING = "wbv.raw-bytes"
-SAMPLES_ENCODING = "wbv.sample-batch.v1"
+SAMPLES_ENCODING = "wbv.sample-batch.v2"
 
 PREVIEW_RATE_HZ = 50.0
 
 # Sample batch header: magic, first_index, n, number of columns, length of the names field.
-_SB_MAGIC = b"WSB1"
+# Version 2 ("WSB2") stores t_ns as differences (the first one absolute): the clock model's
+# times step by the same ~625000 ns, which zstd then packs to almost nothing, where absolute
+# int64 times cost ~3 bytes per sample. Version 1 ("WSB1", absolute times) is still read.
+_SB_MAGIC = b"WSB2"
+_SB_MAGIC_V1 = b"WSB1"
+SB_MAGICS = (_SB_MAGIC, _SB_MAGIC_V1)
 _SB_HEAD = struct.Struct("<4sqIHH")
 
 
 def encode_samples(first_index: int, t_ns: NDArray[np.int64], columns: dict[str, Any]) -> bytes:
-    """Encode one sample batch: header, then int64 ``t_ns`` and one float32 block per column.
+    """Encode one sample batch: header, int64 ``t_ns`` differences (the first one is the
+    first time itself), then one float32 block per column.
 
     The names field is padded so the arrays start 8-byte aligned.
     """
@@ -48,12 +54,16 @@ def encode_samples(first_index: int, t_ns: NDArray[np.int64], columns: dict[str,
     pad = (-(_SB_HEAD.size + len(names))) % 8
     n = int(t_ns.shape[0])
     head = _SB_HEAD.pack(_SB_MAGIC, int(first_index), n, len(columns), len(names) + pad)
-    parts = [head, names, b"\0" * pad, np.ascontiguousarray(t_ns, dtype="<i8").tobytes()]
-    if columns:
-        block = np.empty((len(columns), n), dtype="<f4")
-        for i, arr in enumerate(columns.values()):
-            block[i] = arr
-        parts.append(block.tobytes())
+    t = np.asarray(t_ns, dtype="<i8")
+    dt = np.empty(n, dtype="<i8")
+    dt[:1] = t[:1]
+    np.subtract(t[1:], t[:-1], out=dt[1:])
+    parts = [head, names, b"\0" * pad, dt.tobytes()]
+    for arr in columns.values():
+        col = np.asarray(arr, dtype="<f4")
+        if col.shape != (n,):
+            raise ValueError(f"a column has shape {col.shape}, the batch has {n} samples")
+        parts.append(col.tobytes())
     return b"".join(parts)
 
 
@@ -62,7 +72,7 @@ def samples_header(
 ) -> tuple[int, int, tuple[str, ...], int]:
     """Parse a sample batch header: (first_index, n, column names, offset of the t_ns array)."""
     magic, first_index, n, _ncols, names_len = _SB_HEAD.unpack_from(buf, offset)
-    if magic != _SB_MAGIC:
+    if magic not in SB_MAGICS:
         raise ValueError("not a sample batch message")
     start = offset + _SB_HEAD.size
     raw_names = bytes(buf[start : start + names_len]).rstrip(b"\0").decode("ascii")
@@ -73,9 +83,12 @@ def samples_header(
 def decode_samples(
     buf: bytes | memoryview, offset: int = 0
 ) -> tuple[int, NDArray[np.int64], tuple[str, ...], NDArray[np.float32]]:
-    """Decode a sample batch without copying: (first_index, t_ns, names, (ncols, n) float32)."""
+    """Decode a sample batch: (first_index, t_ns, names, (ncols, n) float32); the columns are
+    not copied."""
     first_index, n, names, data = samples_header(buf, offset)
     t_ns = np.frombuffer(buf, dtype="<i8", count=n, offset=data)
+    if bytes(buf[offset : offset + 4]) == _SB_MAGIC:
+        t_ns = np.cumsum(t_ns, dtype=np.int64)
     block = np.frombuffer(buf, dtype="<f4", count=n * len(names), offset=data + 8 * n)
     return first_index, t_ns, names, block.reshape(len(names), n)
 
@@ -114,16 +127,32 @@ def decode_health(data: bytes | memoryview) -> Health:
 
 
 def encode_preview(t_ns: int, names: list[str], values: list[float]) -> bytes:
-    """One preview sample as json: ``timestamp``, ``t_ns`` and one number per column.
-
-    Formatted by hand: this runs ~200 times per second of session and json.dumps is slow.
-    """
+    """One preview sample as json: ``timestamp``, ``t_ns`` and one number per column."""
     sec, nsec = divmod(t_ns, 1_000_000_000)
     fields = "".join(
         f',"{k}":{v:.6g}' if math.isfinite(v) else f',"{k}":null'
         for k, v in zip(names, values, strict=True)
     )
     return f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"t_ns":{t_ns}{fields}}}'.encode()
+
+
+_PREVIEW_FORMATS: dict[tuple[str, ...], str] = {}
+
+
+def encode_preview_row(t_ns: int, names: tuple[str, ...], values: list[float]) -> bytes:
+    """Same bytes as :func:`encode_preview`, with one cached %-format per column set.
+
+    This runs ~200 times per second of session; json.dumps or per-value f-strings are slow.
+    """
+    fmt = _PREVIEW_FORMATS.get(names)
+    if fmt is None:
+        fmt = _PREVIEW_FORMATS[names] = (
+            '{"timestamp":{"sec":%d,"nsec":%d},"t_ns":%d'
+            + "".join(f',"{k}":%.6g' for k in names) + "}")
+    if not all(map(math.isfinite, values)):
+        return encode_preview(t_ns, list(names), values)
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    return (fmt % (sec, nsec, t_ns, *values)).encode()
 
 
 _TIME = {
@@ -187,6 +216,22 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "wbv.Health": HEALTH_SCHEMA,
     "wbv.PreviewSample": PREVIEW_SCHEMA,
 }
+
+
+def chunk_group(topic: str) -> str:
+    """Which chunks a topic's messages go in (format version 2).
+
+    Each placement's sample batches have chunks of their own, events and health share
+    small ones, and raw bytes and preview the rest. A reader that wants one placement's
+    samples decompresses only those chunks (about a seventh of the data), and opening a
+    file never decompresses the raw bytes.
+    """
+    if topic.startswith(SAMPLES_PREFIX):
+        return topic
+    return BULK_GROUP if topic.startswith((RAW_PREFIX, PREVIEW_PREFIX)) else "meta"
+
+
+BULK_GROUP = "bulk"
 
 
 def channel_spec(topic: str) -> tuple[str, str | None, dict[str, str]]:

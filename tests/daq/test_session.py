@@ -112,10 +112,26 @@ def test_file_is_a_standard_mcap_with_foxglove_json_channels(tmp_path: Path) -> 
     assert 45 <= rate <= 105
 
 
-def test_fast_message_path_gives_identical_bytes_to_mcap_add_message(tmp_path: Path) -> None:
-    # Pins the writer's shortcut around mcap.Writer.add_message to mcap's own behaviour.
+def _mcap_view(path: Path) -> tuple[object, ...]:
+    """What mcap's own seeking reader makes of a file: messages per topic, statistics."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None
+        assert summary.statistics is not None
+        msgs = sorted((c.topic, m.sequence, m.log_time, m.publish_time, m.data)
+                      for _s, c, m in reader.iter_messages())
+        st = summary.statistics
+        counts = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}
+        return (msgs, st.message_count, st.message_start_time, st.message_end_time, counts,
+                sum(ci.message_index_length > 0 for ci in summary.chunk_indexes) == st.chunk_count)
+
+
+def test_fast_message_path_gives_the_messages_of_mcap_add_message(tmp_path: Path) -> None:
+    # Pins the writer's shortcut around mcap.Writer.add_message (its own chunks per group,
+    # numpy-built indexes) to what mcap itself writes and reads back.
     items = [*make_stream(2.5), *trial_events("t1", 0)]
-    files = []
+    views = []
     for fast in (True, False):
         path = tmp_path / f"f{fast}.mcap"
         w = SessionWriter(path)
@@ -124,8 +140,13 @@ def test_fast_message_path_gives_identical_bytes_to_mcap_add_message(tmp_path: P
         for item in items:
             w(item)
         w.close()
-        files.append(path.read_bytes())
-    assert files[0] == files[1]
+        views.append(_mcap_view(path))
+        s = open_session(path)
+        assert not s.truncated
+        seat = [b for b in by_type(items, SampleBatch) if b.placement == "seat"]  # type: ignore[union-attr]
+        assert len(s.samples("seat")) == sum(len(b) for b in seat)  # type: ignore[arg-type, misc]
+    assert views[0] == views[1]
+    assert views[0][-1] is True
 
 
 def test_chunk_reaches_disk_every_second_of_session_time(tmp_path: Path) -> None:
@@ -261,3 +282,60 @@ def test_copy_trials_for_resume_gives_one_file_without_duplicates(tmp_path: Path
     # the invalid attempt is not copied
     assert not np.any((t > 4 * 10**9 + BATCH * DT_NS) & (t < 10 * 10**9))
     assert np.all(np.diff(t) > 0)
+
+
+def test_version_1_sample_batches_with_absolute_times_are_still_read(tmp_path: Path) -> None:
+    # Format 1 stored absolute int64 times ("WSB1"); format 2 stores differences ("WSB2").
+    t1 = np.arange(40, dtype=np.int64) * DT_NS + 5_000_000_000
+    ax = np.linspace(-1, 1, 40, dtype=np.float32)
+    names = b"ax"
+    head = struct.pack("<4sqIHH", b"WSB1", 0, 40, 1, len(names) + 4)
+    v1 = head + names + b"\0" * 4 + t1.astype("<i8").tobytes() + ax.tobytes()
+    t2 = t1 + 40 * DT_NS
+    path = tmp_path / "mixed.mcap"
+    with SessionWriter(path) as w:
+        w.add_encoded("/samples/seat", int(t1[0]), int(t1[-1]), v1)
+        w(SampleBatch("seat", 40, t2, {"ax": ax[::-1].copy()}))
+    table = open_session(path).samples("seat")
+    np.testing.assert_array_equal(table.t_ns, np.concatenate([t1, t2]))
+    np.testing.assert_array_equal(table.columns["ax"], np.concatenate([ax, ax[::-1]]))
+    np.testing.assert_array_equal(table.index, np.arange(80))
+
+
+def test_damaged_raw_chunk_is_found_when_raw_is_read(tmp_path: Path) -> None:
+    # Opening a file does not decompress raw/preview chunks; raw() checks their CRC and stops
+    # at a damaged one, keeping the chunks before it.
+    path = tmp_path / "s.mcap"
+    write(path, make_stream(3.0))
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    raw_ids = {c.id for c in summary.channels.values() if c.topic.startswith("/raw/")}
+    bulk = [ci for ci in summary.chunk_indexes if set(ci.message_index_offsets) & raw_ids]
+    assert len(bulk) >= 2
+    victim = bulk[1]
+    data = bytearray(path.read_bytes())
+    data[victim.chunk_start_offset + victim.chunk_length - 20] ^= 0xFF
+    path.write_bytes(bytes(data))
+    s = open_session(path)
+    assert len(s.samples("seat")) == round(3.0 * RATE_HZ)
+    assert not s.truncated
+    got = list(s.raw("seat"))
+    assert 0 < len(got) < len(by_type(make_stream(3.0), RawChunk)) // 4
+    assert s.truncated
+    assert "damaged chunk" in s.damage
+
+
+def test_batches_with_other_columns_of_the_same_width_are_not_mixed_up(tmp_path: Path) -> None:
+    t = np.arange(64, dtype=np.int64) * DT_NS
+    a = {c: np.full(32, i, dtype=np.float32) for i, c in enumerate(("ax", "ay", "az"))}
+    b = {c: np.full(32, 10 + i, dtype=np.float32) for i, c in enumerate(("wx", "wy", "wz"))}
+    path = tmp_path / "cols.mcap"
+    with SessionWriter(path) as w:
+        w(SampleBatch("seat", 0, t[:32], a))
+        w(SampleBatch("seat", 32, t[32:], b))
+    cols = open_session(path).samples("seat").columns
+    np.testing.assert_array_equal(cols["ax"][:32], 0)
+    assert np.isnan(cols["ax"][32:]).all()
+    np.testing.assert_array_equal(cols["wz"][32:], 12)
+    assert np.isnan(cols["wz"][:32]).all()
