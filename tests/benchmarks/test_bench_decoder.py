@@ -17,8 +17,63 @@ CHUNK = 1 << 20  # the read size of `daq decode`
 REPEATS = 7
 
 
+class SdkStyleDecoder:
+    """The vendor SDK's approach, rewritten: WitMotion's Python SDK resolves a stream byte by
+    byte into a list, checks the sum with an explicit loop, and hands each frame to a handler
+    per type that rebuilds the values with shifts, fixes the sign by comparison, rounds them and
+    stores them in the device's data dictionary. This is the baseline issue 3 names.
+    """
+
+    PACK = 11
+    ACC_RANGE = 16.0
+    GYRO_RANGE = 2000.0
+    ANGLE_RANGE = 180.0
+
+    def __init__(self) -> None:
+        self.temp: list[int] = []
+        self.data: dict[str, float] = {}
+        self.frames = 0
+
+    def feed(self, data: bytes) -> None:
+        for val in data:
+            self.temp.append(val)
+            if self.temp[0] != 0x55:
+                del self.temp[0]
+                continue
+            if len(self.temp) > 1 and not (0x50 <= self.temp[1] <= 0x5B or self.temp[1] == 0x5F):
+                del self.temp[0]
+                continue
+            if len(self.temp) == self.PACK:
+                checksum = 0
+                for i in range(self.PACK - 1):
+                    checksum += self.temp[i]
+                if checksum & 0xFF == self.temp[self.PACK - 1]:
+                    kind = self.temp[1]
+                    if kind == 0x51:
+                        self._triple(self.temp, self.ACC_RANGE, ("AccX", "AccY", "AccZ"), 4)
+                        raw_t = self.temp[9] << 8 | self.temp[8]
+                        self.data["Temperature"] = round(raw_t / 100, 2)
+                    elif kind == 0x52:
+                        self._triple(self.temp, self.GYRO_RANGE, ("GyroX", "GyroY", "GyroZ"), 4)
+                    elif kind == 0x53:
+                        self._triple(self.temp, self.ANGLE_RANGE, ("AngleX", "AngleY", "AngleZ"), 3)
+                    self.frames += 1
+                    self.temp = []
+                else:
+                    del self.temp[0]
+
+    def _triple(self, b: list[int], full: float, names: tuple[str, str, str], nd: int) -> None:
+        for k, name in enumerate(names):
+            v = (b[3 + 2 * k] << 8 | b[2 + 2 * k]) / 32768.0 * full
+            if v >= full:
+                v -= 2 * full
+            self.data[name] = round(v, nd)
+
+
 class PerByteDecoder:
-    """Byte-at-a-time WIT parser as in WitMotion's Python SDK: a list buffer, one check per byte."""
+    """A leaner byte-at-a-time parser (slices and struct instead of loops and a dictionary):
+    reported beside the SDK's approach so the ratio is not read as more than it is.
+    """
 
     def __init__(self) -> None:
         self.buf: list[int] = []
@@ -86,21 +141,33 @@ def test_decoder_throughput_vs_per_byte() -> None:
             n += len(dec.feed(data[i : i + CHUNK]).frames)
         return n
 
+    def sdk_style() -> int:
+        ref = SdkStyleDecoder()
+        for i in range(0, len(small), CHUNK):
+            ref.feed(small[i : i + CHUNK])
+        return ref.frames
+
     def per_byte() -> int:
         ref = PerByteDecoder()
         for i in range(0, len(small), CHUNK):
             ref.feed(small[i : i + CHUNK])
         return len(ref.frames)
 
-    (t_vec, n_vec), (t_ref, n_ref) = _interleaved_medians([vectorised, per_byte], REPEATS)
+    (t_vec, n_vec), (t_sdk, n_sdk), (t_ref, n_ref) = _interleaved_medians(
+        [vectorised, sdk_style, per_byte], REPEATS
+    )
     assert n_vec == 180_000
+    assert n_sdk == 18_000
     assert n_ref == 18_000
     mb_s = len(data) / t_vec / 1e6
+    sdk_mb_s = len(small) / t_sdk / 1e6
     ref_mb_s = len(small) / t_ref / 1e6
-    ratio = mb_s / ref_mb_s
+    ratio = mb_s / sdk_mb_s
     print(
-        f"\ndecoder: {mb_s:.0f} MB/s ({CHUNK} B reads); per-byte state machine "
-        f"{ref_mb_s:.2f} MB/s (medians of {REPEATS}, interleaved); ratio {ratio:.0f}x "
+        f"\ndecoder: {mb_s:.0f} MB/s ({CHUNK} B reads, medians of {REPEATS}, interleaved)"
+        f"\n  vs the vendor SDK's per-byte approach {sdk_mb_s:.2f} MB/s: {ratio:.0f}x "
         f"(floor {FLOOR:.0f}x, goal {GOAL:.0f}x)"
+        f"\n  vs a leaner per-byte parser {ref_mb_s:.2f} MB/s: {mb_s / ref_mb_s:.0f}x "
+        "(context only)"
     )
     assert ratio >= FLOOR
