@@ -346,8 +346,7 @@ class Decoder:
     def _run(self, new: NDArray[np.uint8], final: bool) -> Decoded:
         buf = np.concatenate((self._carry, new)) if self._carry.size else new
         sc = _scan(buf, final, self._prev_std)
-        starts, words, cut = sc.starts, sc.words, sc.cut
-        types = buf[starts + 1]
+        starts, types, words, cut = sc.starts, sc.types, sc.words, sc.cut
         if types.size:
             self._prev_std = bool(_FRAME_LEN[types[-1]] == STD_LEN)
         self.stats.checksum_errors += sc.checksum_errors
@@ -366,6 +365,10 @@ class Decoder:
     def _samples(
         self, types: NDArray[np.uint8], w: NDArray[np.int16], counts: NDArray[np.int64]
     ) -> dict[str, NDArray[np.float32]]:
+        if not counts[TYPE_PACKET]:
+            lattice = _acc_lattice(types)
+            if lattice is not None:
+                return self._samples_periodic(w, types, *lattice)
         has_pkt = bool(counts[TYPE_PACKET])
         is_pkt = types == TYPE_PACKET
         is_acc = types == TYPE_ACC
@@ -405,6 +408,51 @@ class Decoder:
                 last[k] = vals[-1]
         return {k: out[k] for k in SAMPLE_UNITS if k in out}
 
+    def _samples_periodic(
+        self, w: NDArray[np.int16], types: NDArray[np.uint8], r0: int, p: int
+    ) -> dict[str, NDArray[np.float32]]:
+        """``_samples`` of a feed whose frame types repeat with period ``p``, rows r0 + k p.
+
+        Every row then finds its latest gyro / angle frame at the same distance behind it,
+        so fixed-stride slices replace the searches of the general path (same values).
+        """
+        n = int(types.shape[0])
+        n_rows = (n - 1 - r0) // p + 1
+        a = np.float32(units.ACC_FULL_SCALE_G / units.RAW_FULL_SCALE)
+        out: dict[str, NDArray[np.float32]] = {
+            name: w[r0::p, k].astype(np.float32) * a for k, name in enumerate(("ax", "ay", "az"))
+        }
+        g = self.gyro_full_scale_dps / units.RAW_FULL_SCALE
+        d = units.ANGLE_FULL_SCALE_DEG / units.RAW_FULL_SCALE
+        fills = (
+            ("gyro", ("wx", "wy", "wz"), TYPE_GYRO, 0, g),
+            ("angle", ("roll", "pitch", "yaw"), TYPE_ANGLE, 0, d),
+            ("temp", ("temp_c",), TYPE_ACC, 3, units.TEMP_LSB_C),
+        )
+        # The period ending at the second row, newest first: it holds every type of the feed.
+        behind = types[r0 + 1 : r0 + p + 1][::-1]
+        for key, names, own_type, col0, scale in fills:
+            hits = np.flatnonzero(behind == own_type)
+            if hits.size:
+                self._seen.add(key)
+            if key not in self._seen:
+                continue
+            last = self._last[key]
+            if not hits.size:
+                for k, name in enumerate(names):
+                    out[name] = np.full(n_rows, last[k], dtype=np.float32)
+                continue
+            base = r0 - int(hits[0])  # source frame of row 0; below 0: from an earlier feed
+            skip = 1 if base < 0 else 0
+            final = base + p * ((n - 1 - base) // p)  # the feed's latest source frame
+            for k, name in enumerate(names):
+                col = np.empty(n_rows, dtype=np.float32)
+                col[:skip] = last[k]
+                col[skip:] = w[base + skip * p :: p, col0 + k][: n_rows - skip] * scale
+                out[name] = col
+                last[k] = float(w[final, col0 + k]) * scale
+        return {k: out[k] for k in SAMPLE_UNITS if k in out}
+
     def _replies(self, frames: Frames) -> list[RegisterReply]:
         m = (frames.type == TYPE_REPLY) | (frames.type == TYPE_REPLY_BLE)
         replies: list[RegisterReply] = []
@@ -419,9 +467,24 @@ class Decoder:
         return replies
 
 
+_MAX_PERIOD = 16  # frames per output tick that the periodic sample path looks for
+
+
+def _acc_lattice(types: NDArray[np.uint8]) -> tuple[int, int] | None:
+    """(first row, period) if the frame types repeat with the period of the 0x51 frames."""
+    head = np.flatnonzero(types[: 2 * _MAX_PERIOD] == TYPE_ACC)
+    if head.size < 2:
+        return None
+    r0, p = int(head[0]), int(head[1] - head[0])
+    if not np.array_equal(types[p:], types[:-p]):
+        return None
+    return r0, p
+
+
 @dataclass
 class _Scan:
     starts: NDArray[np.int64]  #: sorted starts of the accepted frames
+    types: NDArray[np.uint8]  #: their TYPE bytes
     words: NDArray[np.int16]  #: (N, 9) payload words of the accepted frames
     cut: int  #: bytes from here on are undecided and go to the next feed
     checksum_errors: int  #: failed standard candidates before ``cut`` outside any frame
@@ -449,8 +512,13 @@ def _sum_byte(payload: NDArray[np.uint64], type_byte: NDArray[np.uint8]) -> NDAr
     """SUM byte of standard frames from their payloads (one uint64 each) and TYPE bytes."""
     # Add byte pairs into four 16-bit lanes (<= 510 each), then all lanes into the top lane
     # with one multiply: the sum of the eight payload bytes, without carries between lanes.
-    pairs = (payload & _LANES8) + ((payload >> np.uint64(8)) & _LANES8)
-    total = (pairs * _SUM16) >> np.uint64(48)
+    # In-place steps: fewer fresh temporaries (page faults cost as much as the arithmetic).
+    total = payload & _LANES8
+    odd = payload >> np.uint64(8)
+    odd &= _LANES8
+    total += odd
+    total *= _SUM16
+    total >>= np.uint64(48)
     total += type_byte
     total += np.uint64(HEADER)
     out: NDArray[np.uint8] = total.astype(np.uint8)
@@ -583,7 +651,7 @@ class _Found:
     """Valid candidates of a stretch of the buffer, and its standard ones that failed SUM."""
 
     starts: NDArray[np.int64]
-    lens: NDArray[np.int64]
+    lens: NDArray[np.uint8]  #: 11 or 20: a small type keeps this cheap
     bad_sum: NDArray[np.int64]
 
 
@@ -600,7 +668,7 @@ def _careful(buf: NDArray[np.uint8], hdr: NDArray[np.int64]) -> _Found:
     valid = np.empty(cand.shape[0], dtype=bool)
     valid[std] = sum_ok
     valid[~std] = _packet_ok(buf, cand[~std])
-    return _Found(cand[valid], clen[valid], s[~sum_ok])
+    return _Found(cand[valid], clen[valid].astype(np.uint8), s[~sum_ok])
 
 
 def _find(buf: NDArray[np.uint8]) -> _Found:
@@ -619,23 +687,26 @@ def _find(buf: NDArray[np.uint8]) -> _Found:
         run = _lattice_run(buf, pos, length) if length else 0
         if run >= _MIN_RUN:
             end = pos + run * length
-            body = buf[pos:end].reshape(run, length)[:, 1:]
-            inner = np.flatnonzero(body == HEADER)
-            inner = pos + (inner // (length - 1)) * length + inner % (length - 1) + 1
+            is_hdr = buf[pos:end] == HEADER
+            is_hdr[::length] = False  # the lattice headers themselves are already validated
+            f = _careful(buf, pos + np.flatnonzero(is_hdr))
             lattice = np.arange(pos, end, length, dtype=np.int64)
-            f = _careful(buf, inner)
+            lens = np.full(run, length, dtype=np.uint8)
             if f.starts.size:
                 at = np.searchsorted(lattice, f.starts)
-                f.lens = np.insert(np.full(run, length, dtype=np.int64), at, f.lens)
+                f.lens = np.insert(lens, at, f.lens)
                 f.starts = np.insert(lattice, at, f.starts)
             else:
-                f.starts, f.lens = lattice, np.full(run, length, dtype=np.int64)
+                f.starts, f.lens = lattice, lens
             parts.append(f)
             pos = end
             continue
         end = min(n, pos + _WINDOW)
         hdr = pos + np.flatnonzero(buf[pos:end] == HEADER)
         f = _careful(buf, hdr)
+        if not (f.starts.size or f.bad_sum.size):
+            pos = end  # nothing here (typically the partial frame at the end of a read)
+            continue
         # Go back to the lattice at the first valid frame after the break that starts one.
         for h in f.starts[f.starts > pos][:8].tolist():
             ln = int(_FRAME_LEN[buf[h + 1]])
@@ -650,7 +721,7 @@ def _find(buf: NDArray[np.uint8]) -> _Found:
         return parts[0]
     if not parts:
         empty = np.zeros(0, dtype=np.int64)
-        return _Found(empty, empty, empty)
+        return _Found(empty, np.zeros(0, dtype=np.uint8), empty)
     return _Found(
         np.concatenate([p.starts for p in parts]),
         np.concatenate([p.lens for p in parts]),
@@ -696,24 +767,40 @@ def _scan(buf: NDArray[np.uint8], final: bool, prev_std: bool | None) -> _Scan:
             first = lo + int(np.flatnonzero(bad)[0])
             cut = int(vs[cl.start_of(first) if cl is not None else first])
     n_live = int(np.searchsorted(vs, cut))
-    starts, ends = vs[:n_live], es[:n_live]
+    starts, lens = vs[:n_live], found.lens[:n_live]
     if cl is not None:
         accepted = ~cl.multi[:n_live]
         _resolve_clusters(vs, es, cl, n_live, n, final, prev_std, accepted)
-        starts, ends = starts[accepted], ends[accepted]
+        starts, lens = starts[accepted], lens[accepted]
 
-    words = _words(buf, starts, ends - starts)
+    words = _words(buf, starts, lens)
+    if _back_to_back(starts, lens):
+        s0 = int(starts[0]) + 1
+        types = buf[s0 : s0 + starts.shape[0] * STD_LEN : STD_LEN].copy()
+    else:
+        types = buf[starts + 1]
 
     bad_pos = found.bad_sum[found.bad_sum < cut]
     if bad_pos.size and starts.size:
-        k = np.searchsorted(starts, bad_pos, side="right") - 1
-        covered = (k >= 0) & (bad_pos < ends[np.maximum(k, 0)])
+        k = np.maximum(np.searchsorted(starts, bad_pos, side="right") - 1, 0)
+        covered = (starts[k] <= bad_pos) & (bad_pos < starts[k] + lens[k])
         bad_pos = bad_pos[~covered]
-    return _Scan(starts.astype(np.int64, copy=False), words, cut, int(bad_pos.size))
+    return _Scan(starts.astype(np.int64, copy=False), types, words, cut, int(bad_pos.size))
+
+
+def _back_to_back(starts: NDArray[np.int64], lens: NDArray[np.uint8]) -> bool:
+    """Whether the accepted frames are two or more standard frames back to back."""
+    n = int(starts.shape[0])
+    # Accepted frames never overlap, so 11 bytes apart on average means back to back.
+    return (
+        n > 1
+        and int(starts[-1] - starts[0]) == (n - 1) * STD_LEN
+        and bool((lens == STD_LEN).all())
+    )
 
 
 def _words(
-    buf: NDArray[np.uint8], starts: NDArray[np.int64], lens: NDArray[np.int64]
+    buf: NDArray[np.uint8], starts: NDArray[np.int64], lens: NDArray[np.uint8]
 ) -> NDArray[np.int16]:
     """(N, 9) int16 payload words of the accepted frames (standard frames fill 4)."""
     # 12 words per row so that a standard payload is one aligned uint64 store.
@@ -723,9 +810,8 @@ def _words(
     payload = _strided(buf, "<u8", 2, STD_LEN)
     dst = wbuf.view(np.uint64)[:, 0]
     if n_std == starts.shape[0]:
-        if n_std > 1 and int(starts[-1] - starts[0]) == (n_std - 1) * STD_LEN:
-            # Accepted frames never overlap, so 11 bytes apart on average means back to back:
-            # one strided copy instead of a gather.
+        if _back_to_back(starts, lens):
+            # One strided copy instead of a gather.
             dst[:] = np.ndarray(shape=(n_std,), dtype="<u8", buffer=buf,
                                 offset=int(starts[0]) + 2, strides=(STD_LEN,))
         else:

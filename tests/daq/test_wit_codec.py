@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from daq.wit import codec
 from daq.wit.codec import (
     Decoder,
     Frames,
@@ -283,3 +284,78 @@ def test_long_clean_stream_decodes_exactly() -> None:
     assert len(frames) == 9000
     assert dec.stats.bytes_skipped == 0
     assert np.array_equal(frames.words[:, :4].reshape(3000, 3, 4), raw.astype(np.int16))
+
+
+# ---------------------------------------------------------------- fast paths against careful ones
+
+
+def _tick_stream(seed: int, pattern: list[int], ticks: int, damage: int) -> bytes:
+    """``ticks`` repeats of the frame types ``pattern`` with random payloads, then ``damage``
+    random byte edits (flips, insertions, deletions)."""
+    rng = np.random.default_rng(seed)
+    raw = rng.integers(-32768, 32768, (ticks, len(pattern), 4))
+    data = bytearray(
+        b"".join(frame_std(t, tuple(int(v) for v in raw[i, k]))
+                 for i in range(ticks) for k, t in enumerate(pattern))
+    )
+    for _ in range(damage):
+        at = int(rng.integers(0, len(data) + 1))
+        kind = int(rng.integers(0, 3))
+        if kind == 0 and at < len(data):
+            data[at] = int(rng.integers(0, 256))
+        elif kind == 1:
+            data[at:at] = bytes(rng.integers(0, 256, int(rng.integers(1, 30)), dtype=np.uint8))
+        else:
+            del data[at : at + int(rng.integers(1, 15))]
+    return bytes(data)
+
+
+tick_patterns = st.lists(st.sampled_from([0x51, 0x52, 0x53, 0x54, 0x59]), min_size=1, max_size=5)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), tick_patterns, st.integers(0, 400), st.integers(0, 6))
+def test_lattice_search_finds_what_the_careful_search_finds(
+    seed: int, pattern: list[int], ticks: int, damage: int
+) -> None:
+    buf = np.frombuffer(_tick_stream(seed, pattern, ticks, damage), dtype=np.uint8)
+    fast = codec._find(buf)
+    careful = codec._careful(buf, np.flatnonzero(buf == 0x55))
+    assert fast.starts.tolist() == careful.starts.tolist()
+    assert fast.lens.tolist() == careful.lens.tolist()
+    assert fast.bad_sum.tolist() == careful.bad_sum.tolist()
+
+
+def _decode_samples(chunks: list[bytes], periodic: bool) -> tuple[Frames, dict[str, list[float]]]:
+    """Frames and samples of ``chunks``; ``periodic=False`` forces the general sample path."""
+    dec = Decoder()
+    parts: list[Frames] = []
+    cols: dict[str, list[float]] = {}
+    with pytest.MonkeyPatch.context() as mp:
+        if not periodic:
+            mp.setattr(codec, "_acc_lattice", lambda types: None)
+        for c in [*chunks, None]:
+            out = dec.feed(c) if c is not None else dec.flush()
+            parts.append(out.frames)
+            for k, v in out.samples.items():
+                cols.setdefault(k, []).extend(v.tolist())
+    return Frames.concat(parts), cols
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1), tick_patterns, st.integers(0, 300), st.integers(0, 3),
+    st.lists(st.integers(0, 20000), max_size=5),
+)
+def test_periodic_samples_equal_the_general_ones(
+    seed: int, pattern: list[int], ticks: int, damage: int, cuts: list[int]
+) -> None:
+    data = _tick_stream(seed, pattern, ticks, damage)
+    points = sorted({min(c, len(data)) for c in cuts})
+    chunks = [data[a:b] for a, b in zip([0, *points], [*points, len(data)], strict=True)]
+    f_fast, s_fast = _decode_samples(chunks, periodic=True)
+    f_ref, s_ref = _decode_samples(chunks, periodic=False)
+    assert _same(f_fast, f_ref)
+    assert s_fast.keys() == s_ref.keys()
+    for k in s_ref:
+        np.testing.assert_array_equal(s_fast[k], s_ref[k], err_msg=k)
