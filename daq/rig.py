@@ -21,8 +21,10 @@ and likewise ``[sensors.backhead]``, ``[sensors.seat]``, ``[sensors.plate]``.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -200,28 +202,34 @@ class Sensor:
             self.last_values[name] = float(v[-1])
         # equal pieces of at most 100 ms, each at least 10 ms when the whole is
         pieces = max(1, math.ceil(t.size / self._max_batch))
+        bounds = (np.arange(pieces + 1) * t.size // pieces).tolist()
         out: list[SampleBatch] = []
-        for idx in np.array_split(np.arange(t.size), pieces):
-            lo, hi = int(idx[0]), int(idx[-1]) + 1
+        # views of arrays made here and never written again: nothing to copy
+        for lo, hi in itertools.pairwise(bounds):
             out.append(
                 SampleBatch(
                     self.placement,
                     self._next_index,
-                    t[lo:hi].copy(),
-                    {k: v[lo:hi].copy() for k, v in cols.items()},
+                    t[lo:hi],
+                    {k: v[lo:hi] for k, v in cols.items()},
                 )
             )
             self._next_index += hi - lo
-        tail = out[-1].columns
-        n_tail = min(len(out[-1]), 50)
-        self._gravity = tuple(float(np.nanmean(tail[a][-n_tail:])) for a in ("ax", "ay", "az"))
+        # averaged only when asked for (a display's rate, not the poll's)
+        self._gravity_tail = {a: out[-1].columns[a][-50:] for a in ("ax", "ay", "az")
+                              if a in out[-1].columns}
         return out
 
     @property
     def gravity(self) -> str:
         """Where gravity points in the sensor frame, from the latest samples."""
-        g = getattr(self, "_gravity", None)
-        return "?" if g is None else gravity_direction(*g)
+        tail = getattr(self, "_gravity_tail", None)
+        if not tail or len(tail) < 3:
+            return "?"
+        with warnings.catch_warnings():  # an all-NaN tail (no acceleration frames) is a "?"
+            warnings.simplefilter("ignore", RuntimeWarning)
+            g = [float(np.nanmean(tail[a])) for a in ("ax", "ay", "az")]
+        return gravity_direction(*g)
 
     # --- health ------------------------------------------------------------------------------
 

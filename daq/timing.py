@@ -140,18 +140,22 @@ class ClockModel:
             self._a = float(np.min(T - self._b * K))
             return
         a, b = self._a, self._b
+        # the lower quartile's order statistic: the same points as `r <= np.quantile(r, 0.25)`
+        # (linear interpolation never reaches the next value up), at a fraction of the cost
+        q = int(0.25 * (T.size - 1))
         for _ in range(3):
             r = T - (a + b * K)
-            m = r <= np.quantile(r, 0.25)
+            m = r <= np.partition(r, q)[q]
             if int(m.sum()) < 3:
                 break
             km, tm = K[m], T[m]
-            kc = km - km.mean()
+            k_mean, t_mean = float(km.sum()) / km.size, float(tm.sum()) / tm.size
+            kc = km - k_mean
             denom = float(kc @ kc)
             if denom <= 0:
                 break
-            b = float(kc @ (tm - tm.mean())) / denom
-            a = float(tm.mean() - b * km.mean())
+            b = float(kc @ (tm - t_mean)) / denom
+            a = t_mean - b * k_mean
         if b > 0:
             self._a, self._b = a, b
 

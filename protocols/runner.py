@@ -176,19 +176,24 @@ class Runner:
     """Runs ``plan`` on ``rig``; see the module docstring for the flow.
 
     ``on_prompt(trial)`` is called when a trial is announced (the CLI uses it to put the
-    simulated subject in the posture). ``initial_vdv_m_s175`` carries the exposure of the
-    trials of an interrupted session into a resumed one.
+    simulated subject in the posture). ``tick_s`` is the poll period, s; ``max_tick_s`` (for a
+    simulated clock) lets a step wait up to that long instead, s, but never past the next
+    deadline of the state machine (phase end, lock check, exposure, reconnect), so
+    the timing stays exact while the cost per poll is spread over more samples; a question
+    to the operator is still polled every ``tick_s``. ``initial_vdv_m_s175`` carries the
+    exposure of the trials of an interrupted session into a resumed one.
     """
 
     def __init__(self, protocol: ProtocolDef, plan: Plan, rig: RigLike, bus: Bus, clock: Clock,
                  exciter: Exciter, operator: Operator, *, placements: Iterable[str] = (),
                  on_prompt: Callable[[Trial], None] | None = None, tick_s: float = 0.05,
-                 initial_vdv_m_s175: float = 0.0, auto_redo: int = 1,
-                 reconnect_timeout_s: float = 60.0, plate: str = "plate",
+                 max_tick_s: float | None = None, initial_vdv_m_s175: float = 0.0,
+                 auto_redo: int = 1, reconnect_timeout_s: float = 60.0, plate: str = "plate",
                  seat: str = "seat") -> None:
         self.protocol, self.plan, self.rig, self.bus, self.clock = protocol, plan, rig, bus, clock
         self.exciter, self.operator, self.on_prompt = exciter, operator, on_prompt
         self.tick_s = tick_s
+        self.max_tick_s = max_tick_s
         self.plate, self.seat = plate, seat
         self.auto_redo, self.reconnect_timeout_ns = auto_redo, int(reconnect_timeout_s * 1e9)
         pl = tuple(placements) or ("forehead", "backhead", "seat", "plate")
@@ -246,7 +251,12 @@ class Runner:
 
     def step(self) -> None:
         """One tick: wait, poll and publish, take commands, advance the state."""
-        self.clock.sleep(self.tick_s)
+        wait_ns = self._wait_ns(self.clock.now_ns())
+        advance = getattr(self.clock, "advance_ns", None)
+        if callable(advance):  # whole nanoseconds: a step lands exactly on its deadline
+            advance(wait_ns)
+        else:
+            self.clock.sleep(wait_ns / 1e9)
         now = self.clock.now_ns()
         for item in self.rig.poll():
             self.bus.publish(item)
@@ -264,6 +274,29 @@ class Runner:
                 return
         self._advance(self.clock.now_ns())
         self._show()
+
+    def _wait_ns(self, now: int) -> int:
+        """How long the next step waits, ns: ``tick_s``, or up to ``max_tick_s`` to a deadline."""
+        tick = self._ns(self.tick_s)
+        if (self.max_tick_s is None or self.max_tick_s <= self.tick_s
+                or self._question is not None):
+            return tick
+        st = self.state
+        # Health is not a deadline: it goes out at the first step a second after the last one,
+        # and a grid of its own, out of phase with the exposure's, would double the steps.
+        deadlines: list[int] = []
+        if st in _VIBRATING:
+            deadlines += [self._phase_end_ns, self._next_exposure_ns]
+        elif st == S.RESTING:
+            deadlines.append(self._phase_end_ns)
+        elif st == S.PROMPTING and self._locking:
+            deadlines.append(self._next_lock_ns)
+        elif st == S.PAUSED and self._recovering:
+            deadlines.append(self._next_reconnect_ns)
+        else:
+            return tick  # waiting for the operator: commands are read every tick
+        ahead = [d - now for d in deadlines if d > now]
+        return min([self._ns(self.max_tick_s), *ahead])
 
     def _show(self) -> None:
         st = self.status
@@ -298,8 +331,9 @@ class Runner:
             self._try_lock(now)
         elif self.state == S.SETTLING and now >= self._phase_end_ns:
             self._goto(S.HOLDING)
-            self._trial_event("hold_start")
-            self._phase_end_ns = now + self._ns(self._t.hold_s - self._t.settle_s)
+            hold_s = self._t.hold_s - self._t.settle_s
+            self._trial_event("hold_start", duration_s=hold_s)
+            self._phase_end_ns = now + self._ns(hold_s)
         elif self.state == S.HOLDING and now >= self._phase_end_ns:
             self._trial_event("hold_end")
             self._end_vibration()
@@ -351,7 +385,7 @@ class Runner:
                           message=f"Tell the subject: {posture.instruction} Then {motor}.",
                           instruction=posture.instruction, motor_hz=t.frequency_hz,
                           amplitude_mm=self.protocol.amplitude_mm, hold_s=t.hold_s,
-                          settle_s=t.settle_s)
+                          settle_s=t.settle_s, duration_s=self._lock_window_s())
         if self.on_prompt is not None:
             self.on_prompt(t)
         self.exciter.set_frequency(t.frequency_hz)
@@ -385,7 +419,7 @@ class Runner:
             self._measured_hz = f_meas
             self._goto(S.SETTLING)
             self._trial_event("settle", message=f"frequency lock: plate at {f_meas:.3f} Hz",
-                              measured_hz=round(f_meas, 4))
+                              measured_hz=round(f_meas, 4), duration_s=self._t.settle_s)
             self.watchdog.arm(now)
             self.guard.begin()
             self._next_exposure_ns = now + 1_000_000_000
@@ -452,7 +486,7 @@ class Runner:
         self._goto(S.RESTING)
         rest_s = self._t.rest_s or self.protocol.rest_s
         self._phase_end_ns = self.clock.now_ns() + self._ns(rest_s)
-        self._trial_event("rest", message=f"rest {rest_s:g} s", rest_s=rest_s)
+        self._trial_event("rest", message=f"rest {rest_s:g} s", rest_s=rest_s, duration_s=rest_s)
 
     def _skip(self, reason: str) -> None:
         if self.state in _VIBRATING:

@@ -84,6 +84,8 @@ def register(app: typer.Typer) -> None:
             "--fast", help="Simulated rig on a simulated clock, as fast as possible "
             "(implies --yes).")] = False,
         yes: Annotated[bool, typer.Option("--yes", help="Answer every prompt.")] = False,
+        rate: Annotated[float | None, typer.Option(
+            "--rate", help="Sampling rate of the simulated rig, Hz (default 1600).")] = None,
         dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan.")] = False,
         fmt: Annotated[str, typer.Option("--format", help="Dry run: text or json.")] = "text",
         operator: Annotated[str, typer.Option("--operator", help="Operator's name.")] = "",
@@ -138,6 +140,12 @@ def register(app: typer.Typer) -> None:
 
         if fast and parse_sim_spec(rig) is False:
             raise _fail(f"--fast needs the simulated rig (--rig sim or sim:SEED), not {rig!r}")
+        if rate is not None:
+            if parse_sim_spec(rig) is False:
+                raise _fail(f"--rate sets the simulated rig's rate (--rig sim or sim:SEED); "
+                            f"{rig!r} takes its rates from the rig file")
+            if not 0 < rate <= 10_000:
+                raise _fail(f"--rate: must be a rate in Hz between 0 and 10000, not {rate:g}")
         live_opts = LiveOptions(live, live_connect, live_web, live_save, live_memory)
         live_opts.check()
 
@@ -151,7 +159,7 @@ def register(app: typer.Typer) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         code, complete = _record(proto, plan, session, done, rig, path, fast=fast,
                                  yes=yes or fast, operator=operator, notes=notes,
-                                 live_opts=live_opts)
+                                 live_opts=live_opts, rate_hz=rate)
         if path != target:
             if complete:
                 os.replace(path, target)
@@ -163,9 +171,9 @@ def register(app: typer.Typer) -> None:
 
 def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, path: Path, *,
             fast: bool, yes: bool, operator: str, notes: str,
-            live_opts: LiveOptions) -> tuple[int, bool]:
-    """Run and record; returns the exit code (0 done, 1 aborted or write error, 130 Ctrl-C)
-    and whether the file was closed complete."""
+            live_opts: LiveOptions, rate_hz: float | None = None) -> tuple[int, bool]:
+    """Run and record (``rate_hz``: the simulated rig's rate, Hz); returns the exit code
+    (0 done, 1 aborted or write error, 130 Ctrl-C) and whether the file was closed complete."""
     from daq.cli.wiring import make_rig
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
@@ -178,7 +186,8 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         start_ns = max([e.t_ns for e in session.events] or [0]) + 1_000_000_000
     clock: Clock = SimulatedClock(start_ns) if fast else SystemClock()
     try:
-        rig = make_rig(rig_spec, clock)
+        rig = (make_rig(rig_spec, clock) if rate_hz is None
+               else make_rig(rig_spec, clock, rate_hz=rate_hz))
     except (RigError, OSError, ValueError) as exc:
         typer.echo(f"error: --rig: {exc}", err=True)
         return 2, False
@@ -224,10 +233,11 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             if world is not None:
                 world.set_posture(trial.posture)
 
-        # Polling costs mostly per call, so a simulated run polls every 100 ms of session time
-        # (batches stay within 10-100 ms); a real one every 50 ms, for commands to act at once.
+        # Polling costs mostly per call, so a simulated run steps its clock up to 1 s of session
+        # time per poll, never past a deadline of the runner (the sensors still cut 100 ms
+        # batches); a real one polls every 50 ms, for commands to act at once.
         runner = Runner(proto, plan, rig, bus, clock, exciter, op, on_prompt=on_prompt,
-                        tick_s=0.1 if fast else 0.05,
+                        tick_s=0.1 if fast else 0.05, max_tick_s=1.0 if fast else None,
                         initial_vdv_m_s175=_kept_vdv(session))
         try:
             result = runner.run()

@@ -32,7 +32,7 @@ _BAUD_OF_CODE = {code: baud for baud, code in cmd.BAUD_CODES.items()}
 #: RSW bit -> standard frame type this simulation can emit (others are accepted, not sent).
 _FRAME_OF_BIT = {0: 0x50, 1: 0x51, 2: 0x52, 3: 0x53, 4: 0x54, 9: 0x59}
 _BLOCK_TICKS = 65536
-LOOKAHEAD_S = 1.0  #: output encoded ahead of time, s
+LOOKAHEAD_S = 4.0  #: output encoded ahead of time (a change of the world discards it), s
 _WALL_START = np.datetime64("2026-01-01T09:00:00", "ms")
 
 
@@ -83,6 +83,9 @@ class SimDevice:
         self.device_id_registers = tuple(int(v) for v in rng.integers(0, 0x10000, 6))
         self._rx_tail = b""
         self._pending: list[bytes] = []
+        self._pending_len = 0
+        # (end offset in the pending bytes, arrival time at the host ns) of each tick's bytes
+        self._marks: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
         self._fault_start: dict[int, int] = {}  # id(fault) -> first global tick it hits
         self._ahead: tuple[NDArray[np.int64], NDArray[np.int64], bytes] | None = None
         self._ahead_pos = 0
@@ -145,14 +148,50 @@ class SimDevice:
     def poll(self) -> bytes:
         """All bytes the device has put on the wire since the previous call."""
         self._generate(self.clock.now_ns())
+        return self._take()[0]
+
+    def _take(self) -> tuple[bytes, list[tuple[NDArray[np.int64], NDArray[np.int64]]]]:
         out = b"".join(self._pending)
-        self._pending.clear()
+        marks = self._marks
+        self._pending, self._pending_len, self._marks = [], 0, []
+        return out, marks
+
+    def poll_reads(self, max_bytes: int) -> list[tuple[int, bytes]]:
+        """The bytes of ``poll()`` as host reads of at most ``max_bytes``: (receive time ns,
+        bytes).
+
+        Reads end on whole ticks and are stamped when their last tick reached the host: what a
+        host reading all along would have seen, however long ago the previous call was (a
+        read ending in other bytes, such as a register reply, is stamped now).
+        """
+        now = self.clock.now_ns()
+        self._generate(now)
+        data, marks = self._take()
+        if not data:
+            return []
+        if marks:
+            ends = np.concatenate([m[0] for m in marks])
+            arrive = np.concatenate([m[1] for m in marks])
+        else:
+            ends = arrive = np.empty(0, dtype=np.int64)
+        out: list[tuple[int, bytes]] = []
+        start, last_t = 0, 0
+        while start < len(data):
+            end = len(data)
+            if end - start > max_bytes:
+                i = int(np.searchsorted(ends, start + max_bytes, side="right")) - 1
+                end = int(ends[i]) if i >= 0 and ends[i] > start else start + max_bytes
+            i = int(np.searchsorted(ends, end, side="right")) - 1
+            t = int(arrive[i]) if i >= 0 and ends[i] == end and ends[i] > start else now
+            last_t = max(last_t, min(t, now))
+            out.append((last_t, data[start:end]))
+            start = end
         return out
 
     def _generate(self, now_ns: int) -> None:
         """Move the ticks due by ``now_ns`` to the output.
 
-        Ticks are encoded about a second ahead, in one numpy pass, and handed out as they
+        Ticks are encoded ``LOOKAHEAD_S`` ahead, in one numpy pass, and handed out as they
         fall due: a poll costs a slice, not a pipeline. Any change of the world or of the
         settings discards what was computed ahead (the past is unaffected by a change).
         """
@@ -181,7 +220,11 @@ class SimDevice:
             m = int(np.searchsorted(t[pos:], limit, side="right"))
             if m == 0:
                 return
-            self._pending.append(data[offsets[pos]:offsets[pos + m]])
+            o0 = int(offsets[pos])
+            self._pending.append(data[o0:offsets[pos + m]])
+            self._marks.append((self._pending_len + offsets[pos + 1:pos + m + 1] - o0,
+                                t[pos:pos + m] + lat))
+            self._pending_len += int(offsets[pos + m]) - o0
             self._ahead_pos += m
             self._seg_j += m
             self._gtick += m
@@ -291,7 +334,9 @@ class SimDevice:
                 self.unlocked_until_ns = now + round(UNLOCK_WINDOW_S * 1e9)
             return
         if reg == cmd.REG_READ:
-            self._pending.append(self._reply(value & 0xFF))
+            reply = self._reply(value & 0xFF)
+            self._pending.append(reply)
+            self._pending_len += len(reply)
             return
         if now > self.unlocked_until_ns:
             return  # a locked part ignores writes without a word, as the real one does

@@ -62,25 +62,26 @@ class SimTransport(Transport):
         return self.host_baud is None or self.host_baud == self.device.settings.baud
 
     def read(self, timeout_s: float) -> list[Read]:
-        """Bytes due since the last read, in chunks of at most ``MAX_READ_BYTES``.
+        """Bytes due since the last read, in chunks of at most ``MAX_READ_BYTES`` that end on
+        whole ticks, each stamped when its last tick reached the host.
 
         When nothing is due, waits on the clock (up to ``timeout_s``) for the next tick, so a
         simulated clock advances as a blocking serial read would let real time pass.
         """
         if self._closed:
             raise TransportError(f"{self.url}: transport is closed")
-        data = self.device.poll()
-        if not data and timeout_s > 0:
+        reads = self.device.poll_reads(MAX_READ_BYTES)
+        if not reads and timeout_s > 0:
             rate = self.device.delivered_rate_hz() if self.device.connected else 0.0
             wait = min(timeout_s, 1.0 / rate + 0.002) if rate > 0 else timeout_s
             self.clock.sleep(wait)
-            data = self.device.poll()
-        if not data:
-            return []
-        if not self._matched():
-            assert self.host_baud is not None
-            self._reads += 1
-            data = garbage(len(data), self.host_baud, self.device.settings.baud, self._reads)
+            reads = self.device.poll_reads(MAX_READ_BYTES)
+        if not reads or self._matched():
+            return reads
+        assert self.host_baud is not None
+        self._reads += 1
+        n = sum(len(d) for _, d in reads)
+        data = garbage(n, self.host_baud, self.device.settings.baud, self._reads)
         t = self.clock.now_ns()
         return [(t, data[i:i + MAX_READ_BYTES]) for i in range(0, len(data), MAX_READ_BYTES)]
 

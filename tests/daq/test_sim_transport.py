@@ -26,14 +26,23 @@ def test_reads_are_stamped_sized_and_tile_the_stream() -> None:
     tr = open_transport("sim://plate", clock, world=w)
     assert isinstance(tr, SimTransport)
     assert tr.connected
-    reads = []
+    reads: list[tuple[int, bytes]] = []
     for step in (0.01, 0.5, 0.002, 1.0):
         clock.sleep(step)
         got = tr.read(0.0)
-        assert all(t == clock.now_ns() for t, _ in got)
+        # each read is stamped when its last frame arrived (about 1 ms after it was due)
+        stamps = [t for t, _ in got]
+        assert stamps == sorted(stamps)
+        assert all(t <= clock.now_ns() for t in stamps)
+        assert not reads or stamps[0] > reads[-1][0]
         assert all(0 < len(b) <= MAX_READ_BYTES for _, b in got)
         reads += got
     assert len(reads) > 4  # the 1 s read came in several buffer-sized pieces
+    # ...read as they filled: about 4096 B / (11 B x 1600 Hz) = 0.23 s apart
+    gaps = np.diff([t for t, _ in reads[-5:]]) / 1e9
+    assert gaps[:-1] == pytest.approx((MAX_READ_BYTES // 11) / 1600, abs=0.002)
+    assert 0 < clock.now_ns() - reads[-1][0] < 0.002e9
+    assert all(len(b) % 11 == 0 for _, b in reads)  # reads end on whole frames
     dec = Decoder()
     n = dec.feed(b"".join(b for _, b in reads)).n_samples
     assert n == pytest.approx(1.512 * 1600, abs=3)

@@ -23,7 +23,7 @@ from daq.cli import app
 from daq.cli.wiring import make_rig
 from daq.clock import SimulatedClock
 from daq.session import SessionWriteError, SessionWriter, open_session
-from daq.stream import Bus, SampleBatch, StreamItem
+from daq.stream import Bus, Event, SampleBatch, StreamItem
 from protocols.definition import expand_plan, parse_protocol
 from protocols.exciter import SimExciter
 from protocols.operator import Cue, ScriptedOperator
@@ -52,7 +52,8 @@ def short(tmp_path: Path) -> Path:
 
 
 def sim_runner(operator: ScriptedOperator, writer: Any = None,
-               items: list[StreamItem] | None = None) -> tuple[Runner, Any]:
+               items: list[StreamItem] | None = None,
+               max_tick_s: float | None = None) -> tuple[Runner, Any]:
     proto = parse_protocol(SHORT)
     clock = SimulatedClock()
     rig = make_rig("sim", clock, rate_hz=400.0)  # a lower rate keeps these tests quick
@@ -64,7 +65,8 @@ def sim_runner(operator: ScriptedOperator, writer: Any = None,
     world = rig.world
     assert world is not None
     runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, SimExciter(world.exciter),
-                    operator, on_prompt=lambda t: world.set_posture(t.posture))
+                    operator, on_prompt=lambda t: world.set_posture(t.posture),
+                    tick_s=0.1, max_tick_s=max_tick_s)
     return runner, rig
 
 
@@ -183,6 +185,97 @@ def test_disconnect_mid_hold_is_survived(tmp_path: Path) -> None:
         assert len(s.samples(p).t_ns) == published
     fh = s.samples("forehead").t_ns
     assert np.any(np.diff(fh) > 1e9)  # the disconnect shows as a gap, not invented samples
+
+
+def _phases(items: list[StreamItem]) -> list[tuple[str, str | None, int, Any]]:
+    return [(i.kind, i.trial_id, i.t_ns, i.extra.get("duration_s")) for i in items
+            if isinstance(i, Event) and i.kind in ("prompt", "settle", "hold_start", "hold_end",
+                                                   "rest")]
+
+
+def test_long_steps_keep_the_timing_exact_and_the_batches_short() -> None:
+    """Up to 1 s per step on the simulated clock: phases end on the ns, batches stay <= 100 ms,
+    every sample arrives, and far fewer polls are made than at 100 ms."""
+    runs = {}
+    for max_tick in (None, 1.0):
+        items: list[StreamItem] = []
+        runner, rig = sim_runner(ScriptedOperator([]), items=items, max_tick_s=max_tick)
+        polls = 0
+        poll = rig.poll
+
+        def counted(timeout_s: float = 0.0, _poll: Any = poll) -> list[StreamItem]:
+            nonlocal polls
+            polls += 1
+            return list(_poll(timeout_s))
+
+        rig.poll = counted
+        res = runner.run()
+        rig.close()
+        assert res.state == State.DONE
+        assert len(res.completed) == 2
+        runs[max_tick] = (items, polls)
+    items, polls = runs[1.0]
+    assert polls * 4 < runs[None][1]
+    ev = _phases(items)
+    by = {(k, tid): (t, d) for k, tid, t, d in ev}
+    proto = parse_protocol(SHORT)
+    for tid in IDS:
+        settle, hold, end = by["settle", tid][0], by["hold_start", tid][0], by["hold_end", tid][0]
+        assert hold - settle == round(proto.settle_s * 1e9)
+        assert end - settle == round(proto.hold_s * 1e9)
+    assert by["prompt", IDS[1]][0] - by["rest", IDS[0]][0] == round(proto.rest_s * 1e9)
+    # the steps land on deadlines, so no phase ends later than with 100 ms polls
+    assert ev[-1][2] <= _phases(runs[None][0])[-1][2]
+    for p in ("forehead", "backhead", "seat", "plate"):
+        batches = [i for i in items if isinstance(i, SampleBatch) and i.placement == p]
+        spans = np.array([len(b) for b in batches[:-1]]) / 400.0
+        assert spans.max() <= 0.1 + 1e-9
+        assert spans.min() >= 0.01
+        t = np.concatenate([b.t_ns for b in batches])
+        assert np.diff(t).max() < 3e9 / 400  # no gap: every sample was delivered
+        assert [b.first_index for b in batches] == list(
+            np.cumsum([0] + [len(b) for b in batches[:-1]]))
+
+
+def test_phase_events_say_how_long_they_last() -> None:
+    items: list[StreamItem] = []
+    runner, rig = sim_runner(ScriptedOperator([]), items=items, max_tick_s=1.0)
+    runner.run()
+    rig.close()
+    proto = parse_protocol(SHORT)
+    got = {(k, tid): d for k, tid, _, d in _phases(items) if k != "hold_end"}
+    assert got["settle", IDS[0]] == proto.settle_s
+    assert got["hold_start", IDS[0]] == proto.hold_s - proto.settle_s
+    assert got["rest", IDS[0]] == proto.rest_s
+    # a prompt lasts at least the frequency-lock window: 2 s, or 3 periods of the drive
+    assert got["prompt", IDS[0]] == max(2.0, 3 / 3.0)
+    assert all(isinstance(d, float) and d > 0 for d in got.values())
+
+
+def test_rate_option_sets_the_simulated_rate(short: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.mcap"
+    res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S01",
+                                   "--fast", "--rate", "200", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    s = open_session(out)
+    assert s.metadata["rig"]["seat.configured_hz"] == "200"
+    t = s.samples("seat").t_ns
+    assert (len(t) - 1) / ((t[-1] - t[0]) / 1e9) == pytest.approx(200, rel=1e-3)
+    check_no_gaps(out, rate_hz=200)
+
+
+def test_rate_option_is_for_the_simulated_rig_only(short: Path, tmp_path: Path) -> None:
+    rig = tmp_path / "rig.toml"
+    rig.write_text("".join(f'[sensors.{p}]\nurl = "sim://{p}"\n'
+                           for p in ("forehead", "backhead", "seat", "plate")))
+    for args in (["--rig", str(rig), "--rate", "200"], ["--rig", "sim", "--rate", "0"],
+                 ["--rig", "sim", "--rate", "fast"]):
+        res = CliRunner().invoke(app, ["run", str(short), "--subject", "S01", "--yes",
+                                       "--out", str(tmp_path / "x.mcap"), *args])
+        assert res.exit_code == 2, (args, res.output)
+        assert "Traceback" not in res.output
+        assert "--rate" in res.output
+    assert not (tmp_path / "x.mcap").exists()
 
 
 class FullDisk:
@@ -306,10 +399,11 @@ def test_kill_9_then_resume(tmp_path: Path) -> None:
 def test_full_paper_study_fast(tmp_path: Path) -> None:
     """108 trials, about 3 h of session time, on the simulated rig: time, size, zero loss."""
     out = tmp_path / "paper.mcap"
-    t0 = time.perf_counter()
+    # the whole command, start-up and file close included, as a user would time it
+    t0, c0 = time.perf_counter(), time.process_time()
     res = CliRunner().invoke(app, ["run", "paper", "--rig", "sim:3", "--subject", "S03",
                                    "--fast", "--out", str(out)])
-    wall_s = time.perf_counter() - t0
+    wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     assert res.exit_code == 0, res.output[-2000:]
     s = open_session(out)
     trials = s.trials()
@@ -319,9 +413,12 @@ def test_full_paper_study_fast(tmp_path: Path) -> None:
     counts = check_no_gaps(out)
     for p, n in counts.items():
         assert n >= 1600 * (session_s - 0.5), p
+        last = [h for h in s.health if h.placement == p][-1]
+        assert last.suspected_drops == 0, p
+        assert last.checksum_errors == 0, p
     mb_per_h = out.stat().st_size / 1e6 / (session_s / 3600)
-    print(f"\nfull study: {session_s / 3600:.2f} h of session in {wall_s:.0f} s wall, "
-          f"{mb_per_h:.0f} MB per hour of session")
+    print(f"\nfull study: {session_s / 3600:.2f} h of session in {wall_s:.0f} s wall "
+          f"({cpu_s:.0f} s CPU), {mb_per_h:.0f} MB per hour of session")
     assert wall_s < 120.0
 
 
