@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from daq.sim.world import Fault, SimWorld
+from daq.sim.world import DEFAULT_BANDWIDTH_HZ, Fault, SimWorld
 from daq.stream import PLACEMENTS
 from daq.wit import codec
 from daq.wit import commands as cmd
@@ -29,6 +29,7 @@ VERSION = (0x5A21, 0x0107)  #: simulated firmware version registers 0x2E, 0x2F
 RRATE_NOT_IN_TABLE = 0x00  #: RRATE read-back for a rate the documented table has no code for
 _RATE_OF_CODE = {code: hz for hz, code in cmd.RRATE_CODES.items()}
 _BAUD_OF_CODE = {code: baud for baud, code in cmd.BAUD_CODES.items()}
+_BANDWIDTH_OF_CODE = {code: hz for hz, code in cmd.BANDWIDTH_CODES.items()}
 #: RSW bit -> standard frame type this simulation can emit (others are accepted, not sent).
 _FRAME_OF_BIT = {0: 0x50, 1: 0x51, 2: 0x52, 3: 0x53, 4: 0x54, 9: 0x59}
 _BLOCK_TICKS = 65536
@@ -43,7 +44,8 @@ class DeviceSettings:
     rsw: int = 0x0002  #: acceleration only: the study's content at 1.6 kHz
     rate_hz: float = 1600.0  #: configured output rate, Hz (0 = off)
     baud: int = 921600
-    bandwidth_code: int = 0  #: 256 Hz
+    #: digital low-pass code (witmotion.md 0x1F): the factory default, 21 Hz
+    bandwidth_code: int = cmd.BANDWIDTH_CODES[round(DEFAULT_BANDWIDTH_HZ)]
     calsw: int = 0
 
 
@@ -92,6 +94,7 @@ class SimDevice:
         self._seen_version = world.version
         self._gtick = 0  # ticks emitted or lost since power-on
         self._last_counts = np.zeros(3, dtype=np.int16)
+        self._apply_bandwidth()
         self._new_segment(self.clock.now_ns())
 
     # --- identity and state ----------------------------------------------------------------
@@ -131,6 +134,15 @@ class SimDevice:
         n = max(1.0, self.world.rate_hz / s.rate_hz)
         n = max(n, math.ceil(self.world.rate_hz / budget))
         return self.world.rate_hz / n
+
+    @property
+    def bandwidth_hz(self) -> float:
+        """Bandwidth of the accelerometer's digital low-pass now, Hz."""
+        return float(_BANDWIDTH_OF_CODE[self.settings.bandwidth_code])
+
+    def _apply_bandwidth(self) -> None:
+        # The filter is physics of the part's output, so the world computes it per placement.
+        self.world.set_bandwidth(self.placement, self.bandwidth_hz)
 
     def _frame_types(self) -> list[int]:
         return [t for bit, t in _FRAME_OF_BIT.items() if self.settings.rsw >> bit & 1]
@@ -347,9 +359,11 @@ class SimDevice:
             elif value == 0x00FF:
                 self.settings = dataclasses.replace(self.saved)
                 self.unlocked_until_ns = -1
+                self._apply_bandwidth()
                 self._new_segment(now)
             elif value == 0x0001:
                 self.settings = DeviceSettings(rate_hz=self.world.rate_hz)
+                self._apply_bandwidth()
                 self._new_segment(now)
             return
         if reg == cmd.REG_RSW:
@@ -366,8 +380,9 @@ class SimDevice:
                 return
             s.baud = _BAUD_OF_CODE[value]
         elif reg == cmd.REG_BANDWIDTH:
-            if value in cmd.BANDWIDTH_CODES.values():
+            if value in _BANDWIDTH_OF_CODE:
                 s.bandwidth_code = value
+                self._apply_bandwidth()  # bumps the world's version: output ahead is redone
             return
         elif reg == cmd.REG_CALSW:
             s.calsw = value

@@ -4,10 +4,19 @@ Everything is a vectorised function of a placement's sample indices, and determi
 seeds: the same index range gives the same samples whatever the order or size of the requests.
 Random parts (sensor noise, seat noise) are drawn in fixed blocks of samples, each block from its
 own seeded generator, so that any range can be computed without replaying the ones before it.
+
+Each patch's accelerometer ends in the part's digital low-pass filter (register BANDWIDTH), which
+acts on everything it reads: ``measured_g`` is the specific force and the sensor noise through
+a 2nd-order Butterworth low-pass (bilinear transform, at the world's sampling rate). The drive is
+a sinusoid, so its filtered form is exact: the filter's complex gain at the drive frequency.
+Noise is really filtered, block by block: each block is filtered after a warm-up on the end of
+the previous seeded block, long enough for the filter to forget its zero start (e^-30), so that a
+sample does not depend on how the samples are requested.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import signal
 
 from daq.clock import Clock
 from daq.stream import PLACEMENTS
@@ -37,9 +47,54 @@ GYRO_NOISE_DPS = 0.05  #: rms gyro noise per sample, deg/s
 DRIFT_PPM = 30.0  #: device crystals are drawn within ± this many ppm
 FAULT_KINDS = ("artefact", "corrupt", "drop", "stall", "disconnect")
 
+#: Bandwidth (Hz) of the simulated part's digital low-pass until a BANDWIDTH write changes it:
+#: code 4, the low factory default of WitMotion's parts; it passes the study's 1-5 Hz with
+#: |H| > 0.998 (the same on every patch, so ratios are untouched) and leaves 0.72 mg rms of noise.
+DEFAULT_BANDWIDTH_HZ = 21.0
+
 _BLOCK = 16384  #: samples per seeded noise block
 _HEAD = ("forehead", "backhead")
 _TEMP_C = {"forehead": 33.0, "backhead": 33.5, "seat": 27.0, "plate": 24.0}
+
+
+@functools.lru_cache(maxsize=64)
+def lowpass_sos(bandwidth_hz: float, rate_hz: float) -> NDArray[np.float64] | None:
+    """The part's digital low-pass as scipy second-order sections, or None at or above Nyquist.
+
+    A 2nd-order Butterworth at ``bandwidth_hz`` (-3 dB, Hz) for samples at ``rate_hz`` (Hz).
+    """
+    if not bandwidth_hz < 0.49 * rate_hz:
+        return None  # the band already ends at Nyquist: the filter passes everything it sees
+    sos: NDArray[np.float64] = signal.butter(2, bandwidth_hz, fs=rate_hz, output="sos")
+    return sos
+
+
+def lowpass_gain(bandwidth_hz: float, rate_hz: float,
+                 freqs_hz: NDArray[np.float64]) -> NDArray[np.complex128]:
+    """Complex gain of the part's low-pass (``lowpass_sos``) at ``freqs_hz``."""
+    sos = lowpass_sos(bandwidth_hz, rate_hz)
+    f = np.asarray(freqs_hz, dtype=np.float64)
+    if sos is None:
+        return np.ones(f.shape, dtype=np.complex128)
+    _, h = signal.sosfreqz(sos, worN=f.ravel(), fs=rate_hz)
+    out: NDArray[np.complex128] = np.asarray(h, dtype=np.complex128).reshape(f.shape)
+    return out
+
+
+def _warmup(bandwidth_hz: float, rate_hz: float) -> int:
+    """Samples for the filter's start-up transient to decay by e^-30 (pole decay rate zeta wc)."""
+    return min(_BLOCK, math.ceil(30 * rate_hz / (2 * math.pi * bandwidth_hz * math.sqrt(0.5))))
+
+
+@functools.lru_cache(maxsize=64)
+def lowpass_noise_gain(bandwidth_hz: float, rate_hz: float) -> float:
+    """rms out of the low-pass for unit-rms white noise in: sqrt of the impulse response energy."""
+    sos = lowpass_sos(bandwidth_hz, rate_hz)
+    if sos is None:
+        return 1.0
+    x = np.zeros(4 * _warmup(bandwidth_hz, rate_hz))
+    x[0] = 1.0
+    return math.sqrt(float(np.sum(signal.sosfilt(sos, x) ** 2)))
 
 
 def _flat(posture: str, freqs_hz: NDArray[np.float64]) -> NDArray[np.complex128]:
@@ -179,8 +234,11 @@ class SimWorld:
         self.start_ns = clock.now_ns()
         self.exciter = Exciter(clock)
         self.noise_density_ug_rthz = NOISE_DENSITY_UG_RTHZ
-        #: per-sample rms of sensor noise over the Nyquist band, g
-        self.noise_rms_g = NOISE_DENSITY_UG_RTHZ * 1e-6 * math.sqrt(self.rate_hz / 2)
+        #: per-sample rms of sensor noise over the Nyquist band, before the part's filter, g
+        self.noise_rms_unfiltered_g = NOISE_DENSITY_UG_RTHZ * 1e-6 * math.sqrt(self.rate_hz / 2)
+        # Filter bandwidth history per placement: (from time ns, bandwidth Hz).
+        self._bw_t: dict[str, list[int]] = {p: [self.start_ns] for p in PLACEMENTS}
+        self._bw: dict[str, list[float]] = {p: [DEFAULT_BANDWIDTH_HZ] for p in PLACEMENTS}
         self._subject: dict[str, str] = {}
         self._posture_t: list[int] = [self.start_ns]
         self._posture: list[str] = ["a0"]
@@ -259,6 +317,35 @@ class SimWorld:
         self._changes += 1
         return fault
 
+    def set_bandwidth(self, placement: str, bandwidth_hz: float) -> None:
+        """Set the digital low-pass bandwidth (Hz) of ``placement``'s accelerometer from now on.
+
+        Samples taken before keep the bandwidth they were taken with. The filter's transient at
+        the switch is not modelled: each sample is the steady output of the filter in force.
+        """
+        if placement not in PLACEMENTS:
+            raise ValueError(f"unknown placement {placement!r}")
+        if not (bandwidth_hz > 0 and math.isfinite(bandwidth_hz)):
+            raise ValueError(f"bandwidth must be positive, got {bandwidth_hz}")
+        if float(bandwidth_hz) == self._bw[placement][-1]:
+            return
+        t = self.clock.now_ns()
+        self._changes += 1
+        if t == self._bw_t[placement][-1]:
+            self._bw[placement][-1] = float(bandwidth_hz)
+        else:
+            self._bw_t[placement].append(t)
+            self._bw[placement].append(float(bandwidth_hz))
+
+    def bandwidth_hz(self, placement: str) -> float:
+        """Bandwidth (Hz) of ``placement``'s accelerometer low-pass now."""
+        return self._bw[placement][-1]
+
+    def noise_rms_g(self, placement: str) -> float:
+        """Per-sample rms (g) of ``placement``'s sensor noise through its low-pass now."""
+        return self.noise_rms_unfiltered_g * lowpass_noise_gain(self.bandwidth_hz(placement),
+                                                                self.rate_hz)
+
     def faults_at(self, placement: str) -> list[Fault]:
         """Byte-level faults (not artefacts) injected at ``placement``."""
         return [f for f in self.faults if f.placement == placement and f.kind != "artefact"]
@@ -273,7 +360,8 @@ class SimWorld:
             "plate_amplitude_m": repr(self.exciter.amplitude_m),
             "exciter_ramp_s": repr(self.exciter.ramp_s),
             "noise_density_ug_rthz": repr(self.noise_density_ug_rthz),
-            "noise_rms_g": repr(self.noise_rms_g),
+            "noise_rms_unfiltered_g": repr(self.noise_rms_unfiltered_g),
+            "filter": "2nd-order Butterworth low-pass (bilinear) at bandwidth_hz",
             "seat_noise_g": repr(SEAT_NOISE_G),
             "nod_ratio": repr(self.nod_ratio),
             "nod_phase_rad": repr(self.nod_phase_rad),
@@ -282,6 +370,12 @@ class SimWorld:
             t[f"orientation.{p}"] = " ".join(f"{v:.6f}" for v in self.rotation[p].ravel())
             t[f"gravity_in_patch.{p}"] = " ".join(f"{v:.6f}" for v in self.rotation[p][2])
             t[f"drift_ppm.{p}"] = f"{self.drift_ppm[p]:.3f}"
+            t[f"bandwidth_hz.{p}"] = repr(self.bandwidth_hz(p))
+            t[f"noise_rms_g.{p}"] = repr(self.noise_rms_g(p))
+        # One figure for reports: the noisiest patch's (all patches agree unless reconfigured).
+        worst = max(PLACEMENTS, key=self.noise_rms_g)
+        t["bandwidth_hz"] = repr(self.bandwidth_hz(worst))
+        t["noise_rms_g"] = repr(self.noise_rms_g(worst))
         return t
 
     # --- time base ----------------------------------------------------------------------------
@@ -346,16 +440,33 @@ class SimWorld:
         patches ``part`` may be ``com`` or ``nod``: the nodding component is added to the
         centre-of-mass motion at the forehead and subtracted at the back of the head.
         """
-        t = np.asarray(t_ns, dtype=np.int64)
+        return self._vertical(placement, np.asarray(t_ns, dtype=np.int64), part, None)
+
+    def _vertical(self, placement: str, t: NDArray[np.int64], part: str,
+                  bandwidth_hz: float | None) -> NDArray[np.float64]:
+        """``vertical_at_g``, through the sensor low-pass at ``bandwidth_hz`` unless None.
+
+        The envelope ramps over seconds, so applying the filter's steady-state gain at the
+        drive frequency is exact to far below the noise.
+        """
         seg, phase = self.exciter.segments(t)
-        f = self.exciter.segment_frequencies_hz()[seg]
+        freqs = self.exciter.segment_frequencies_hz()
+        f = freqs[seg]
         amp_g = -((2 * np.pi * f) ** 2) * self.exciter.amplitude_m * self.exciter.envelope(t)
         amp_g /= G_M_S2
+        if bandwidth_hz is None:
+            sensor: NDArray[np.complex128] | None = None
+        else:
+            sensor = lowpass_gain(bandwidth_hz, self.rate_hz, freqs)[seg]
         if placement in ("plate", "seat"):
-            return amp_g * np.sin(phase)
+            if sensor is None:
+                return amp_g * np.sin(phase)
+            return amp_g * np.abs(sensor) * np.sin(phase + np.angle(sensor))
         if placement not in (*_HEAD, "head"):
             raise ValueError(f"unknown placement {placement!r}")
         gain = self._gains(seg, t)
+        if sensor is not None:
+            gain = gain * sensor
         mag, arg = np.abs(gain), np.angle(gain)
         com = mag * amp_g * np.sin(phase + arg)
         if placement == "head" or part == "com":
@@ -365,16 +476,48 @@ class SimWorld:
             return nod
         return com + nod if placement == "forehead" else com - nod
 
+    def _white_block(self, placement: str, stream: int, ncols: int,
+                     b: int) -> NDArray[np.float32]:
+        """Seeded unit white noise of block ``b`` (-1: the warm-up before block 0)."""
+        key = (f"{placement}/{stream}", b)
+        arr = self._noise_cache.get(key)
+        if arr is None:
+            if len(self._noise_cache) > 128:
+                self._noise_cache.clear()
+            pidx = PLACEMENTS.index(placement)
+            rng = np.random.default_rng([self.seed, stream, pidx, b if b >= 0 else 1 << 40])
+            arr = rng.standard_normal((_BLOCK, ncols), dtype=np.float32)
+            self._noise_cache[key] = arr
+        return arr
+
+    def _noise_block(self, placement: str, stream: int, ncols: int, b: int,
+                     bandwidth_hz: float | None) -> NDArray[np.float32]:
+        """Block ``b`` of white noise, or of it through the low-pass at ``bandwidth_hz``."""
+        sos = None if bandwidth_hz is None else lowpass_sos(bandwidth_hz, self.rate_hz)
+        if sos is None or bandwidth_hz is None:
+            return self._white_block(placement, stream, ncols, b)
+        key = (f"{placement}/{stream}/{bandwidth_hz!r}", b)
+        arr = self._noise_cache.get(key)
+        if arr is None:
+            n_warm = _warmup(bandwidth_hz, self.rate_hz)
+            x = np.concatenate((self._white_block(placement, stream, ncols, b - 1)[-n_warm:],
+                                self._white_block(placement, stream, ncols, b)))
+            arr = signal.sosfilt(sos, x.astype(np.float64), axis=0)[n_warm:].astype(np.float32)
+            if len(self._noise_cache) > 128:
+                self._noise_cache.clear()
+            self._noise_cache[key] = arr
+        return arr
+
     def _noise(self, placement: str, k: NDArray[np.int64], ncols: int,
-               stream: int) -> NDArray[np.float64]:
-        """Unit-variance white noise (n, ncols) for samples k, the same for a k whatever asks."""
+               stream: int, bandwidth_hz: float | None = None) -> NDArray[np.float64]:
+        """White noise (n, ncols) of unit variance for samples k, through the low-pass at
+        ``bandwidth_hz`` (Hz) unless None: the same for a k whatever asks."""
         out = np.empty((len(k), ncols))
         if len(k) == 0:
             return out
         order = None if np.all(k[1:] >= k[:-1]) else np.argsort(k, kind="stable")
         ks = k if order is None else k[order]
         blocks = ks // _BLOCK
-        pidx = PLACEMENTS.index(placement)
         # ks is sorted, so each block's samples are one contiguous run.
         edges = np.flatnonzero(np.diff(blocks)) + 1
         starts = np.concatenate(([0], edges))
@@ -382,14 +525,7 @@ class SimWorld:
         dest = out if order is None else np.empty_like(out)
         for a, e in zip(starts.tolist(), ends.tolist(), strict=True):
             b = int(blocks[a])
-            key = (f"{placement}/{stream}", b)
-            arr = self._noise_cache.get(key)
-            if arr is None:
-                if len(self._noise_cache) > 64:
-                    self._noise_cache.clear()
-                rng = np.random.default_rng([self.seed, stream, pidx, b])
-                arr = rng.standard_normal((_BLOCK, ncols), dtype=np.float32)
-                self._noise_cache[key] = arr
+            arr = self._noise_block(placement, stream, ncols, b, bandwidth_hz)
             lo = int(ks[a]) - b * _BLOCK
             if int(ks[e - 1]) - int(ks[a]) == e - a - 1:  # consecutive: a slice, not a gather
                 dest[a:e] = arr[lo:lo + e - a, :ncols]
@@ -404,12 +540,22 @@ class SimWorld:
 
         Includes movement artefacts, excludes sensor noise.
         """
-        k = np.asarray(k, dtype=np.int64)
+        return self._force(placement, np.asarray(k, dtype=np.int64), None)
+
+    def _force(self, placement: str, k: NDArray[np.int64],
+               bandwidth_hz: float | None) -> NDArray[np.float64]:
+        """``specific_force_g``, through the low-pass at ``bandwidth_hz`` (Hz) unless None.
+
+        Gravity is DC (gain 1); artefacts are added unfiltered, as their content (~7 Hz) is
+        within the bandwidths a study uses.
+        """
         world = np.zeros((len(k), 3))
-        world[:, 2] = 1.0 + self.vertical_motion_g(placement, k)
+        t = self.sample_times_ns(placement, k)
+        world[:, 2] = 1.0 + self._vertical(placement, t, "total", bandwidth_hz)
+        if placement == "seat":
+            world[:, 2] += SEAT_NOISE_G * self._noise(placement, k, 1, 4, bandwidth_hz)[:, 0]
         arts = self._artefacts[placement]
         if arts:
-            t = self.sample_times_ns(placement, k)
             for t0, dur, amp, direction in arts:
                 tau = (t - t0) / dur
                 inside = (tau >= 0) & (tau < 1)
@@ -420,10 +566,23 @@ class SimWorld:
         return world @ self.rotation[placement]
 
     def measured_g(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.float64]:
-        """Specific force plus sensor noise, g (n, 3), before quantisation."""
+        """Specific force plus sensor noise through the part's low-pass, g (n, 3), before
+        quantisation. Each sample is filtered at the bandwidth in force when it was taken."""
         k = np.asarray(k, dtype=np.int64)
-        return self.specific_force_g(placement, k) + self.noise_rms_g * self._noise(
-            placement, k, 3, 5)
+        out = np.empty((len(k), 3))
+        bw_t = np.asarray(self._bw_t[placement], dtype=np.int64)
+        if len(bw_t) == 1:
+            which = np.zeros(len(k), dtype=np.intp)
+        else:
+            which = np.clip(np.searchsorted(bw_t, self.sample_times_ns(placement, k),
+                                            side="right") - 1, 0, len(bw_t) - 1)
+        for j in np.unique(which).tolist():
+            sel = which == j
+            bw = self._bw[placement][j]
+            ks = k if len(bw_t) == 1 else k[sel]
+            out[sel] = self._force(placement, ks, bw) + self.noise_rms_unfiltered_g * self._noise(
+                placement, ks, 3, 5, bw)
+        return out
 
     def acc_counts(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.int16]:
         """Accelerometer output in int16 counts (±16 g full scale), (n, 3)."""

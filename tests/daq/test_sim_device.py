@@ -214,3 +214,25 @@ def test_decoded_bytes_carry_the_transmissibility_through_noise_and_quantisation
     com_from_back = amp["backhead"] / abs(1 - nod)
     for com in (com_from_fore, com_from_back):
         assert com / amp["seat"] == pytest.approx(abs(gain), rel=0.01)
+
+
+def test_bandwidth_write_filters_the_output_and_reads_back() -> None:
+    w = world()
+    dev = SimDevice(w, "plate")
+    assert dev.register(cmd.REG_BANDWIDTH) == cmd.BANDWIDTH_CODES[21]  # factory default
+    quiet = Decoder().feed(run(dev, 4.0, step_s=0.5)).samples
+    dev.write(cmd.unlock() + cmd.set_bandwidth(256))
+    assert dev.register(cmd.REG_BANDWIDTH) == 0
+    assert w.bandwidth_hz("plate") == 256.0
+    wide = Decoder().feed(run(dev, 4.0, step_s=0.5)).samples
+
+    def residual_rms_g(s: dict[str, np.ndarray]) -> float:
+        # At 1.6 kHz the 3 Hz drive moves < 0.1 mg a sample: first differences are noise.
+        x = np.column_stack([s["ax"], s["ay"], s["az"]])
+        return float(np.std(np.diff(x, axis=0)))
+
+    # White noise's first differences grow with its bandwidth far more than filtered noise's.
+    # (The filtered side sits near the 0.49 mg quantisation step, hence a modest factor.)
+    assert residual_rms_g(wide) > 2.5 * residual_rms_g(quiet)
+    dev.write(cmd.reboot())  # not saved: back to the factory filter
+    assert w.bandwidth_hz("plate") == 21.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+from scipy import signal
 
 from daq.clock import SimulatedClock
 from daq.sim import SimWorld
@@ -106,13 +107,117 @@ def test_gravity_is_one_g_in_every_patch_frame_and_orientations_differ() -> None
     assert np.linalg.norm(means["seat"] - means["plate"]) > 0.05
 
 
-def test_sensor_noise_has_the_stated_level() -> None:
+def butterworth2_power(f_hz: NDArray[np.float64], fc_hz: float) -> NDArray[np.float64]:
+    """|H|^2 of an analogue 2nd-order Butterworth low-pass: the textbook form, not the code's."""
+    out: NDArray[np.float64] = 1 / (1 + (np.asarray(f_hz) / fc_hz) ** 4)
+    return out
+
+
+def at_rest_noise(w: SimWorld, placement: str, n: int) -> NDArray[np.float64]:
+    """Sensor noise of a patch at rest (exciter never started): measured minus gravity."""
+    k = np.arange(0, n)
+    return w.measured_g(placement, k) - w.specific_force_g(placement, k)
+
+
+def test_sensor_noise_has_the_level_of_the_density_in_the_filter_bandwidth() -> None:
     w = SimWorld(SimulatedClock(), sdof, seed=2)
-    k = np.arange(0, 50_000)
-    noise = w.measured_g("plate", k) - w.specific_force_g("plate", k)
-    expected = 150e-6 * np.sqrt(1600 / 2)
-    assert float(w.truth()["noise_rms_g"]) == pytest.approx(expected)
-    assert np.std(noise) == pytest.approx(expected, rel=0.03)
+    assert w.bandwidth_hz("plate") == 21.0  # the part's factory default
+    noise = at_rest_noise(w, "plate", 200_000)
+    # Equivalent noise bandwidth of a 2nd-order Butterworth: pi / (2 sqrt 2) x fc.
+    expected = 150e-6 * np.sqrt(np.pi / (2 * np.sqrt(2)) * 21.0)
+    truth = w.truth()
+    assert float(truth["noise_rms_g"]) == pytest.approx(expected, rel=0.01)
+    assert float(truth["noise_rms_g.plate"]) == pytest.approx(expected, rel=0.01)
+    assert float(truth["bandwidth_hz"]) == 21.0
+    assert float(truth["noise_rms_unfiltered_g"]) == pytest.approx(150e-6 * np.sqrt(800))
+    assert np.std(noise) == pytest.approx(expected, rel=0.04)
+
+
+@pytest.mark.parametrize("bandwidth_hz", [21.0, 44.0])
+def test_noise_spectrum_is_white_in_band_and_attenuated_above_as_designed(
+        bandwidth_hz: float) -> None:
+    w = SimWorld(SimulatedClock(), sdof, seed=4)
+    w.set_bandwidth("forehead", bandwidth_hz)
+    noise = at_rest_noise(w, "forehead", 160_000)
+    f, pxx = signal.welch(noise, fs=1600.0, nperseg=4096, axis=0)
+    psd = pxx.mean(axis=1)  # three axes, same filter
+    density2 = (150e-6) ** 2  # one-sided g^2/Hz
+    band = (f > 1) & (f < bandwidth_hz / 4)
+    assert np.mean(psd[band]) == pytest.approx(density2, rel=0.08)
+    for mult in (1.0, 2.0, 4.0):
+        sel = np.abs(f - mult * bandwidth_hz) < 2.0
+        designed = float(butterworth2_power(np.array([mult * bandwidth_hz]), bandwidth_hz)[0])
+        assert np.mean(psd[sel]) / density2 == pytest.approx(designed, rel=0.3)
+    far = f > 400
+    assert np.mean(psd[far]) < 1e-3 * density2  # white noise would be 1000x this
+
+
+def test_bandwidth_setting_changes_the_noise_from_then_on_only() -> None:
+    clock = SimulatedClock()
+    w = SimWorld(clock, sdof, seed=6)
+    before = w.measured_g("backhead", np.arange(0, 40_000))
+    clock.sleep(30.0)
+    v = w.version
+    w.set_bandwidth("backhead", 94.0)
+    assert w.version > v  # devices redo what they generated ahead
+    k_now = w.index_at("backhead", clock.now_ns())
+    # Samples already taken keep their filter.
+    np.testing.assert_array_equal(w.measured_g("backhead", np.arange(0, 40_000)), before)
+    wide = w.measured_g("backhead", np.arange(k_now, k_now + 40_000))
+    ratio = np.std(wide - wide.mean(axis=0)) / np.std(before - before.mean(axis=0))
+    assert ratio == pytest.approx(np.sqrt(94.0 / 21.0), rel=0.08)
+    assert float(w.truth()["bandwidth_hz.backhead"]) == 94.0
+    assert float(w.truth()["noise_rms_g"]) == pytest.approx(
+        150e-6 * np.sqrt(np.pi / (2 * np.sqrt(2)) * 94.0), rel=0.02)
+    with pytest.raises(ValueError, match="bandwidth"):
+        w.set_bandwidth("seat", 0.0)
+
+
+def test_filtered_samples_do_not_depend_on_request_order_or_splits() -> None:
+    def make() -> SimWorld:
+        w = running_world(seed=21)
+        w.set_bandwidth("seat", 5.0)  # the slowest filter: the longest warm-up
+        return w
+
+    a, b = make(), make()
+    lo, hi = 16_000, 16_384 * 3 + 500  # across block edges, from just before the first
+    whole = a.measured_g("seat", np.arange(lo, hi))
+    rng = np.random.default_rng(0)
+    cuts = np.sort(rng.choice(np.arange(lo + 1, hi), size=9, replace=False))
+    pieces = np.split(np.arange(lo, hi), cuts)
+    got = np.empty_like(whole)
+    for piece in reversed(pieces):  # last first: nothing may rely on history
+        got[piece - lo] = b.measured_g("seat", piece)
+    np.testing.assert_array_equal(whole, got)
+    scattered = rng.permutation(np.arange(lo, hi))[:500]
+    np.testing.assert_array_equal(make().measured_g("seat", scattered), whole[scattered - lo])
+
+
+@pytest.mark.parametrize("bandwidth_hz", [5.0, 21.0])
+def test_the_filter_acts_on_the_drive_like_a_butterworth_and_keeps_ratios(
+        bandwidth_hz: float) -> None:
+    f_hz = 4.5
+    w = running_world(f_hz, "a0")
+    for p in PLACEMENTS:
+        w.set_bandwidth(p, bandwidth_hz)
+    k = np.arange(w.index_at("seat", w.clock.now_ns()), w.index_at("seat", w.clock.now_ns())
+                  + 8 * 1600)
+    t = w.sample_times_ns("seat", k)
+    ts = (t - t[0]) * 1e-9
+    ideal = sine_fit(ts, w.vertical_at_g("seat", t), f_hz)
+    g_up = w.rotation["seat"][2]  # the patch axis along which vertical motion shows
+    meas = sine_fit(ts, w.measured_g("seat", k) @ g_up, f_hz)
+    r = f_hz / bandwidth_hz
+    textbook = 1 / complex(1 - r**2, np.sqrt(2) * r)  # analogue 2nd-order Butterworth
+    assert abs(meas / ideal) == pytest.approx(abs(textbook), rel=0.01)
+    assert np.angle(meas / ideal) == pytest.approx(np.angle(textbook), abs=0.02)
+    # The same filter on every patch: head over seat is still the transmissibility.
+    kh = np.arange(w.index_at("forehead", t[0]), w.index_at("forehead", t[0]) + 8 * 1600)
+    th = w.sample_times_ns("forehead", kh)
+    gh = w.rotation["forehead"][2]
+    head = sine_fit((th - t[0]) * 1e-9, w.measured_g("forehead", kh) @ gh, f_hz)
+    ideal_head = sine_fit((th - t[0]) * 1e-9, w.vertical_at_g("forehead", th), f_hz)
+    assert abs(head / meas) == pytest.approx(abs(ideal_head / ideal), rel=0.01)
 
 
 def test_quantisation_is_int16_at_16_g_full_scale() -> None:
