@@ -4,12 +4,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from daq.cli.live import (
+    LiveConnect,
+    LiveFlag,
+    LiveMemory,
+    LiveOptions,
+    LiveSave,
+    LiveWeb,
+    open_dashboard,
+)
 from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.rig import RigError, Sensor, gravity_direction
 from daq.stream import Health
@@ -306,15 +316,24 @@ def register(app: typer.Typer) -> None:
         rig: str = typer.Argument("sim", help="Rig file (TOML), sim or sim:SEED."),
         duration: float | None = typer.Option(None, help="Stop after this many seconds."),
         fast: bool = typer.Option(False, help="Simulated clock, as fast as possible."),
+        live_flag: LiveFlag = False,
+        live_connect: LiveConnect = None,
+        live_web: LiveWeb = False,
+        live_save: LiveSave = None,
+        live_memory: LiveMemory = "2GiB",
     ) -> None:
         """Live health of every sensor: rates, errors, drops, last values, gravity."""
         from daq.cli.wiring import make_rig
 
+        live_opts = LiveOptions(live_flag, live_connect, live_web, live_save, live_memory)
+        live_opts.check()
         clock = _clock(fast)
         try:
             the_rig = make_rig(rig, clock)
         except RigError as exc:
             raise _fail(str(exc)) from None
+        # no protocol: the dashboard shows signals and health only
+        dash = open_dashboard(live_opts, recording_name=f"stream-{Path(rig).stem}")
         console = Console()
         live = console.is_terminal and not fast
         if not console.is_terminal:
@@ -326,16 +345,28 @@ def register(app: typer.Typer) -> None:
             with Live(_health_table(the_rig.sensors, health), console=console,
                       auto_refresh=False, transient=False) if live else _Nothing() as view:
                 while duration is None or clock.now_ns() - start < duration * 1e9:
-                    the_rig.poll(0.05)
+                    items = the_rig.poll(0.05)
+                    if dash is not None:
+                        for item in items:
+                            dash(item)
                     if clock.now_ns() >= next_report:
                         next_report += 1_000_000_000
                         health = the_rig.health()
+                        if dash is not None:
+                            for h in health:
+                                dash(h)
                         if view is not None:
                             view.update(_health_table(the_rig.sensors, health), refresh=True)
         except KeyboardInterrupt:
             pass
         finally:
             health = the_rig.health() if clock.now_ns() > start else health
+            if dash is not None:
+                for item in the_rig.flush():
+                    dash(item)
+                for h in health:
+                    dash(h)
+                dash.close()
             the_rig.close()
         if not live:
             console.print(_health_table(the_rig.sensors, health))

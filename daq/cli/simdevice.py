@@ -62,7 +62,12 @@ def register(app: typer.Typer) -> None:
         fault: list[str] = typer.Option([], help=FAULT_HELP),
         seed: int = typer.Option(0, help="Seed of the simulated world."),
     ) -> None:
-        """Behave like a WT9011G4K on a new pseudo-terminal; its path is the first line out."""
+        """Behave like a WT9011G4K on a new pseudo-terminal; its path is the first line out.
+
+        At SIGTERM it stops streaming and prints a last line ``sent N frames (B bytes) since
+        the host opened the port, L bytes lost``, then waits (up to 5 s) for the host to close
+        the port, so a host can drain it and compare counts exactly.
+        """
         if placement not in PLACEMENTS:
             raise _fail(f"unknown placement {placement!r}; choose from {', '.join(PLACEMENTS)}")
         if baud not in BAUD_CODES:
@@ -98,6 +103,12 @@ def register(app: typer.Typer) -> None:
             pass
         finally:
             disconnected = server.closed
+            if not disconnected:
+                frame_bytes = 20 if framing == "packet" else 11
+                print(f"sent {server.sent_bytes // frame_bytes} frames ({server.sent_bytes} "
+                      f"bytes) since the host opened the port, {server.lost_bytes} bytes lost",
+                      flush=True)
+                server.finish()
             server.close()
         if disconnected:
             print(f"{server.path}: disconnected (fault)", file=sys.stderr, flush=True)

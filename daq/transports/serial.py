@@ -46,12 +46,14 @@ def parse_serial_url(url: str) -> tuple[str, int]:
 class SerialTransport(Transport):
     """A serial port read by its own thread; see the module docstring."""
 
-    def __init__(self, url: str, clock: Clock, *, coalesce_s: float = 0.005) -> None:
+    def __init__(self, url: str, clock: Clock, *, coalesce_s: float = 0.02) -> None:
         super().__init__(url, clock)
         self.device, self.baud = parse_serial_url(url)
         #: after each read the thread waits this long so bytes gather into fewer, larger
-        #: reads: it bounds wake-ups (CPU) at the cost of a little stamping jitter, which
-        #: the clock model's lower-envelope fit absorbs.
+        #: reads: at most 1/coalesce_s wake-ups a second (50, not the hundreds a read per
+        #: arrival costs at 1.6 kHz), under the 50 ms the rig polls at. Each read is stamped
+        #: when it returns, so a read's last frame is late by at most one device burst; the
+        #: clock model's lower-envelope fit absorbs that.
         self._coalesce_s = coalesce_s
         self._queue: queue.Queue[Read] = queue.Queue()
         self._port: serial.Serial | None = None
@@ -82,6 +84,7 @@ class SerialTransport(Transport):
     def _run(self, port: serial.Serial) -> None:
         try:
             while not self._stop.is_set():
+                # block for the first byte, then take whatever else has gathered
                 data = port.read(max(1, port.in_waiting))
                 if data:
                     self._queue.put((self.clock.now_ns(), bytes(data)))

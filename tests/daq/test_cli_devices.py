@@ -65,3 +65,31 @@ def test_config_bad_values_exit_2() -> None:
 def test_ports_lists_without_error() -> None:
     res = runner.invoke(app, ["ports"])
     assert res.exit_code == 0, res.output
+
+
+def test_stream_live_save_records_the_four_sensors(tmp_path: Path) -> None:
+    from daq.live.blueprint import HEALTH, accel_path
+    from tests.daq.test_live import read_rrd
+
+    rrd = tmp_path / "out.rrd"
+    res = runner.invoke(app, ["stream", "sim", "--fast", "--duration", "3",
+                              "--live-save", str(rrd)])
+    assert res.exit_code == 0, res.output
+    rec = read_rrd(rrd)
+    for p in ("forehead", "backhead", "seat", "plate"):
+        t_s, accel = rec.column(accel_path(p), "Scalars:scalars")
+        # about 3 s of decimated samples, and a vertical signal: the 3 Hz plate drive
+        assert len(accel) > 100, p
+        assert t_s[-1] - t_s[0] > 2.0, p
+        _, rate = rec.column(f"{HEALTH}/{p}/delivered_hz", "Scalars:scalars")
+        assert rate, p
+        assert abs(rate[-1] - 1600) < 50, (p, rate)
+
+
+def test_stream_bad_live_option_exits_2() -> None:
+    # a short name: rich wraps long messages inside its error box
+    res = runner.invoke(app, ["stream", "sim", "--fast", "--duration", "1",
+                              "--live-save", "x.mcap"])
+    assert res.exit_code == 2
+    assert "must end in .rrd" in res.output
+    assert "Traceback" not in res.output

@@ -190,3 +190,25 @@ def test_bad_arguments_exit_2_with_one_line(args: list[str], message: str) -> No
     assert result.exit_code == 2
     assert message in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_sigterm_reports_exactly_what_the_host_can_receive(
+        sim_device: Callable[..., SimProcess]) -> None:
+    dev = sim_device("--placement", "seat")
+    got = b""
+    with serial.Serial(dev.path, 921600, timeout=0.05) as port:  # opening flushes its input
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:
+            got += port.read(4096)
+        dev.proc.send_signal(signal.SIGTERM)
+        assert dev.proc.stdout is not None
+        line = dev.proc.stdout.readline()
+        while chunk := port.read(4096):  # the rest, until the port stays quiet for 50 ms
+            got += chunk
+    # the port was opened after streaming began, so this counts from the open, not the start
+    assert f"sent {len(got) // 11} frames ({len(got)} bytes)" in line, line
+    assert len(got) > 400 * 11
+    dec = Decoder()
+    assert dec.feed(got).n_samples == len(got) // 11
+    assert dec.stats.bytes_skipped == 0
+    assert dev.stop() == 0
