@@ -7,16 +7,12 @@ from pathlib import Path
 
 import typer
 
+from daq.cli.errors import fail
 from daq.wit.codec import Decoder, Frames
 from daq.wit.units import GYRO_FULL_SCALE_DPS_DEFAULT
 
 _CHUNK_BYTES = 1 << 20
 _MCAP_MAGIC = b"\x89MCAP"
-
-
-def _fail(msg: str) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(code=2)
 
 
 def decode_file(path: Path, gyro_full_scale_dps: float) -> tuple[Frames, Decoder]:
@@ -45,24 +41,24 @@ def decode(
     Without --out or --stats the table goes to standard output as CSV.
     """
     if out is not None and out.suffix.lower() not in (".csv", ".parquet"):
-        raise _fail(f"--out must end in .csv or .parquet, got {out.name!r}")
+        raise fail(f"--out must end in .csv or .parquet, got {out.name!r}")
     if gyro_fs <= 0:
-        raise _fail(f"--gyro-fs must be positive, got {gyro_fs}")
+        raise fail(f"--gyro-fs must be positive, got {gyro_fs}")
     if not file.exists():
-        raise _fail(f"no such file: {file}")
+        raise fail(f"no such file: {file}")
     if not file.is_file():
-        raise _fail(f"not a regular file: {file}")
+        raise fail(f"not a regular file: {file}")
     try:
         with file.open("rb") as fh:
             head = fh.read(len(_MCAP_MAGIC))
         if head == _MCAP_MAGIC:
-            raise _fail(
+            raise fail(
                 f"{file} is an MCAP session file, not a raw capture; "
                 "replay its raw channel with replay:// instead"
             )
         frames, dec = decode_file(file, gyro_fs)
     except OSError as exc:
-        raise _fail(f"cannot read {file}: {exc.strerror or exc}") from exc
+        raise fail(f"cannot read {file}: {exc.strerror or exc}") from exc
 
     if len(frames) == 0 and dec.stats.bytes_seen > 0:
         typer.echo(
@@ -79,7 +75,7 @@ def decode(
             else:
                 table.to_parquet(out, index=False)
         except OSError as exc:
-            raise _fail(f"cannot write {out}: {exc.strerror or exc}") from exc
+            raise fail(f"cannot write {out}: {exc.strerror or exc}") from exc
     if stats:
         typer.echo(json.dumps(dec.stats.as_dict()))
     elif out is None:

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from daq.cli.errors import fail
 from daq.cli.live import (
     LiveConnect,
     LiveFlag,
@@ -29,11 +30,6 @@ from daq.wit import commands as cmd
 
 #: bauds tried by ``daq probe``, most likely first (the study's speeds, then the factory one)
 PROBE_BAUDS = (921600, 460800, 230400, 115200, 9600, 57600, 38400, 19200, 4800)
-
-
-def _fail(message: str, code: int = 2) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code)
 
 
 def _clock(fast: bool) -> Clock:
@@ -217,7 +213,7 @@ def register(app: typer.Typer) -> None:
 
             devices = asyncio.run(BleakScanner.discover(timeout=scan_s, return_adv=True))
         except Exception as exc:
-            raise _fail(f"BLE scan failed: {exc} (is there a Bluetooth adapter?)", 1) from None
+            raise fail(f"BLE scan failed: {exc} (is there a Bluetooth adapter?)", 1) from None
         names: dict[str, int] = {}
         for dev, _adv in devices.values():
             names[dev.name or ""] = names.get(dev.name or "", 0) + 1
@@ -237,7 +233,7 @@ def register(app: typer.Typer) -> None:
         try:
             res = probe(url, clock, seconds)
         except TransportError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         typer.echo(f"device:    {url}")
         typer.echo(f"baud:      {res.baud or 'unknown'}")
         typer.echo(f"framing:   {res.framing or 'unknown'}")
@@ -277,20 +273,20 @@ def register(app: typer.Typer) -> None:
             if rsw is not None:
                 cmd.set_content(rsw)
         except ValueError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         if rate is None and baud is None and bandwidth is None and rsw is None and not calibrate:
-            raise _fail("nothing to do: give --rate, --baud, --bandwidth, --content or --calibrate")
+            raise fail("nothing to do: give --rate, --baud, --bandwidth, --content or --calibrate")
         clock = _clock(fast)
         try:
             transport = _open(url, clock)
         except TransportError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         try:
             sensor = Sensor("config", transport, 1.0, clock=clock, auto_reconnect=False)
             checks = sensor.configure(rate_hz=rate, baud=baud, bandwidth_hz=bandwidth, rsw=rsw,
                                       calibrate_s=5.0 if calibrate else None)
         except TransportError as exc:
-            raise _fail(str(exc), 1) from None
+            raise fail(str(exc), 1) from None
         finally:
             transport.close()
         bad = 0
@@ -302,7 +298,7 @@ def register(app: typer.Typer) -> None:
         if calibrate:
             typer.echo("calibration: done (saved)")
         if bad:
-            raise _fail(
+            raise fail(
                 f"{bad} setting(s) did not stick: unlock window missed, wrong baud, or the part "
                 "does not support the value. Power-cycle and run `daq probe`", 1)
         if baud is not None:
@@ -331,7 +327,7 @@ def register(app: typer.Typer) -> None:
         try:
             the_rig = make_rig(rig, clock)
         except RigError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         # no protocol: the dashboard shows signals and health only
         dash = open_dashboard(live_opts, recording_name=f"stream-{Path(rig).stem}")
         console = Console()

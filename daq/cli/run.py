@@ -17,6 +17,7 @@ from typing import Annotated, Any
 
 import typer
 
+from daq.cli.errors import fail
 from daq.cli.live import (
     LiveConnect,
     LiveFlag,
@@ -30,11 +31,6 @@ from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.stream import Bus, Event, StreamItem
 
 _SUBJECT = re.compile(r"[A-Za-z0-9_-]{1,32}")
-
-
-def _fail(msg: str, code: int = 2) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(code)
 
 
 def _software_version() -> str:
@@ -100,18 +96,18 @@ def register(app: typer.Typer) -> None:
         from protocols.definition import ProtocolError, expand_plan, load_protocol, remaining
 
         if fmt not in ("text", "json"):
-            raise _fail(f"--format: must be text or json, got {fmt!r}")
+            raise fail(f"--format: must be text or json, got {fmt!r}")
         try:
             proto = load_protocol(protocol)
         except ProtocolError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         if not _SUBJECT.fullmatch(subject):
-            raise _fail(f"--subject: {subject!r} is not a pseudonymous id "
+            raise fail(f"--subject: {subject!r} is not a pseudonymous id "
                         "(1-32 letters, digits, _ or -; no names)")
         try:
             plan = expand_plan(proto, subject)
         except ValueError as exc:
-            raise _fail(f"--subject: {exc}") from None
+            raise fail(f"--subject: {exc}") from None
 
         session = None
         done: set[str] = set()
@@ -119,15 +115,15 @@ def register(app: typer.Typer) -> None:
             from daq.session import SessionFileError, open_session
 
             if not resume.is_file():
-                raise _fail(f"--resume: {resume}: no such file")
+                raise fail(f"--resume: {resume}: no such file")
             try:
                 session = open_session(resume)
                 records = session.trials()
             except SessionFileError as exc:
-                raise _fail(f"--resume: {exc}") from None
+                raise fail(f"--resume: {exc}") from None
             was = session.metadata.get("subject", {}).get("id")
             if was is not None and was != subject:
-                raise _fail(f"--resume: {resume} is a session of subject {was}, not {subject}")
+                raise fail(f"--resume: {resume} is a session of subject {was}, not {subject}")
             ids = {t.trial_id for t in plan.trials}
             done = {r.trial_id for r in records if r.status == "completed" and r.trial_id in ids}
             plan = remaining(plan, done)
@@ -139,13 +135,13 @@ def register(app: typer.Typer) -> None:
         from daq.cli.wiring import parse_sim_spec
 
         if fast and parse_sim_spec(rig) is False:
-            raise _fail(f"--fast needs the simulated rig (--rig sim or sim:SEED), not {rig!r}")
+            raise fail(f"--fast needs the simulated rig (--rig sim or sim:SEED), not {rig!r}")
         if rate is not None:
             if parse_sim_spec(rig) is False:
-                raise _fail(f"--rate sets the simulated rig's rate (--rig sim or sim:SEED); "
+                raise fail(f"--rate sets the simulated rig's rate (--rig sim or sim:SEED); "
                             f"{rig!r} takes its rates from the rig file")
             if not 0 < rate <= 10_000:
-                raise _fail(f"--rate: must be a rate in Hz between 0 and 10000, not {rate:g}")
+                raise fail(f"--rate: must be a rate in Hz between 0 and 10000, not {rate:g}")
         live_opts = LiveOptions(live, live_connect, live_web, live_save, live_memory)
         live_opts.check()
 
@@ -153,7 +149,7 @@ def register(app: typer.Typer) -> None:
         target = out or (resume if resume is not None
                          else Path("out") / f"{subject}-{proto.name}-{stamp}.mcap")
         if resume is None and target.exists():
-            raise _fail(f"--out: {target} exists; choose another file (or --resume it)")
+            raise fail(f"--out: {target} exists; choose another file (or --resume it)")
         # A resumed session is written beside the input and replaces it only once complete.
         path = target.with_name(target.name + ".resumed.mcap") if target == resume else target
         path.parent.mkdir(parents=True, exist_ok=True)

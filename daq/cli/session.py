@@ -9,13 +9,9 @@ from typing import Any
 
 import typer
 
+from daq.cli.errors import fail
 from daq.session import Session, SessionFileError, SessionWriteError, SessionWriter, open_session
 from daq.session.recover import recover as recover_file
-
-
-def _bad(message: str) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code=2)
 
 
 def summarise(session: Session) -> dict[str, Any]:
@@ -114,11 +110,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Summarise a session file: subject, protocol, sensors, trials (works on cut files)."""
         if format not in ("text", "json"):
-            raise _bad(f"--format must be text or json, not {format!r}")
+            raise fail(f"--format must be text or json, not {format!r}")
         try:
             session = open_session(file)
         except SessionFileError as exc:
-            raise _bad(str(exc)) from None
+            raise fail(str(exc)) from None
         summary = summarise(session)
         typer.echo(json.dumps(summary, indent=2) if format == "json" else _text(summary))
 
@@ -131,7 +127,7 @@ def register(app: typer.Typer) -> None:
         try:
             result = recover_file(damaged, out)
         except (SessionFileError, SessionWriteError, ValueError) as exc:
-            raise _bad(str(exc)) from None
+            raise fail(str(exc)) from None
         state = f"was cut short ({result.damage})" if result.was_truncated else "was complete"
         span = 0.0
         if result.start_ns is not None and result.end_ns is not None:
@@ -147,11 +143,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Record a rig to a session file without a protocol."""
         if duration is not None and duration <= 0:
-            raise _bad("--duration must be positive")
+            raise fail("--duration must be positive")
         if fast and not rig.startswith("sim"):
-            raise _bad("--fast needs a simulated rig (sim or sim:SEED)")
+            raise fail("--fast needs a simulated rig (sim or sim:SEED)")
         if fast and duration is None:
-            raise _bad("--fast needs --duration (a simulated clock never reaches a Ctrl-C)")
+            raise fail("--fast needs --duration (a simulated clock never reaches a Ctrl-C)")
         _record(rig, out, duration, fast)
 
 
@@ -167,12 +163,12 @@ def _record(spec: str, out: Path, duration: float | None, fast: bool) -> None:
     try:
         rig = make_rig(spec, clock)
     except (OSError, ValueError, KeyError) as exc:
-        raise _bad(f"cannot open rig {spec!r}: {exc}") from None
+        raise fail(f"cannot open rig {spec!r}: {exc}") from None
     try:
         writer = SessionWriter(out)
     except SessionWriteError as exc:
         rig.close()
-        raise _bad(str(exc)) from None
+        raise fail(str(exc)) from None
     stop = {"now": False}
 
     def on_sigint(_sig: int, _frame: object) -> None:
@@ -208,7 +204,7 @@ def _record(spec: str, out: Path, duration: float | None, fast: bool) -> None:
         writer.close()
     except SessionWriteError as exc:
         writer.close()
-        raise _bad(str(exc)) from None
+        raise fail(str(exc)) from None
     finally:
         signal.signal(signal.SIGINT, previous)
         rig.close()

@@ -9,6 +9,7 @@ from typing import Any
 
 import typer
 
+from daq.cli.errors import fail
 from daq.clock import SystemClock
 from daq.sim import SimDevice, SimWorld
 from daq.sim.pty import PtyDevice
@@ -43,11 +44,6 @@ def parse_fault(text: str) -> tuple[str, dict[str, Any]]:
     return kind, kw
 
 
-def _fail(message: str) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(2)
-
-
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
 
@@ -69,11 +65,11 @@ def register(app: typer.Typer) -> None:
         the port, so a host can drain it and compare counts exactly.
         """
         if placement not in PLACEMENTS:
-            raise _fail(f"unknown placement {placement!r}; choose from {', '.join(PLACEMENTS)}")
+            raise fail(f"unknown placement {placement!r}; choose from {', '.join(PLACEMENTS)}")
         if baud not in BAUD_CODES:
-            raise _fail(f"unsupported baud {baud}; choose from {', '.join(map(str, BAUD_CODES))}")
+            raise fail(f"unsupported baud {baud}; choose from {', '.join(map(str, BAUD_CODES))}")
         if not rate > 0:
-            raise _fail("rate must be positive")
+            raise fail("rate must be positive")
         try:
             rsw_value = int(rsw, 0)
             faults = [parse_fault(f) for f in fault]
@@ -81,7 +77,7 @@ def register(app: typer.Typer) -> None:
             device = SimDevice(world, placement, rate_hz=rate, baud=baud, framing=framing,
                                rsw=rsw_value)
         except ValueError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         if frequency > 0:
             world.exciter.set_frequency(frequency)
             world.exciter.start()
