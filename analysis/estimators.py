@@ -57,13 +57,29 @@ def h1(seat: ArrayLike, head: ArrayLike, fs_hz: float, f_hz: float,
     nper = round(cycles * per)
     if nper * 2 > x.size:  # fewer than ~3 segments: coherence would be trivially 1
         nper = max(16, x.size // 3)
-    kw = {"fs": fs_hz, "nperseg": nper, "window": "hann", "detrend": "constant"}
-    f, gxy = signal.csd(x, y, **kw)
-    _, gxx = signal.welch(x, **kw)
-    _, gyy = signal.welch(y, **kw)
-    k = int(np.argmin(np.abs(f - f_hz)))
-    coh = float(np.abs(gxy[k]) ** 2 / (gxx[k] * gyy[k])) if gxx[k] * gyy[k] > 0 else 0.0
-    return H1Estimate(h=complex(gxy[k] / gxx[k]), coherence=coh, f_bin_hz=float(f[k]))
+    k = round(f_hz * nper / fs_hz)
+    # Only the drive's bin is used, so each segment's DFT is one dot product: the same
+    # numbers as scipy.signal.csd/welch (periodic Hann, constant detrend, 50 % overlap,
+    # averaged) at that bin, without three full STFTs. Their common scaling cancels.
+    sx, sy = _segment_bin(x, nper, k), _segment_bin(y, nper, k)
+    gxy = complex(np.sum(np.conj(sx) * sy))
+    gxx = float(np.sum(np.abs(sx) ** 2))
+    gyy = float(np.sum(np.abs(sy) ** 2))
+    coh = abs(gxy) ** 2 / (gxx * gyy) if gxx * gyy > 0 else 0.0
+    return H1Estimate(h=gxy / gxx if gxx > 0 else complex("nan"), coherence=coh,
+                      f_bin_hz=k * fs_hz / nper)
+
+
+def _segment_bin(x: NDArray[np.float64], nper: int, k: int) -> NDArray[np.complex128]:
+    """DFT bin ``k`` of each Hann-windowed, mean-removed segment (length ``nper``, 50 % step)."""
+    step = nper - nper // 2
+    nseg = (x.size - nper) // step + 1
+    kern = signal.get_window("hann", nper) * np.exp(-2j * np.pi * k * np.arange(nper) / nper)
+    # Real products on a strided view: a complex matmul would first copy the segments.
+    segs = np.lib.stride_tricks.sliding_window_view(x, nper)[::step][:nseg]
+    re, im = segs @ kern.real, segs @ kern.imag
+    out: NDArray[np.complex128] = (re + 1j * im) - segs.mean(axis=1) * kern.sum()
+    return out
 
 
 def rms_ratio(head: ArrayLike, seat: ArrayLike) -> float:
@@ -78,11 +94,14 @@ def harmonic_residual(x: ArrayLike, t_s: ArrayLike, f_hz: float,
     """``x`` minus its least-squares fit at ``f_hz`` and its first harmonics (artefact check)."""
     xa = np.asarray(x, np.float64)
     ta = np.asarray(t_s, np.float64)
-    cols = [np.ones_like(ta)]
+    rows = [np.ones_like(ta)]
     for k in range(1, n_harmonics + 1):
         w = 2 * np.pi * k * f_hz * ta
-        cols += [np.cos(w), np.sin(w)]
-    design = np.stack(cols, axis=1)
-    coef, *_ = np.linalg.lstsq(design, xa, rcond=None)
-    out: NDArray[np.float64] = xa - design @ coef
+        rows += [np.cos(w), np.sin(w)]
+    design = np.stack(rows)
+    # Normal equations by einsum: the columns are near-orthogonal over the window, and a
+    # tall SVD-based lstsq cost ~5x more per trial.
+    gram = np.einsum("in,jn->ij", design, design)
+    coef = np.linalg.solve(gram, np.einsum("in,n->i", design, xa))
+    out: NDArray[np.float64] = xa - np.einsum("i,in->n", coef, design)
     return out

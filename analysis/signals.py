@@ -101,9 +101,15 @@ def drive_frequency(x: ArrayLike, fs_hz: float, *, fmin_hz: float = 0.3) -> floa
     k = int(np.argmax(spec))
     f0 = float(freqs[k])
     df = fs_hz / nfft * 4  # one bin of the unpadded record
-    t = np.arange(n) / fs_hz
+    # The fit runs on block means (≥ 40 samples per cycle left): ~q× cheaper per evaluation.
+    # Averaging keeps the noise's information, and the small gain and delay it gives the
+    # sine are the same at every nearby frequency, so the minimum does not move.
+    q = max(1, min(int(fs_hz / (40.0 * max(f0, fmin_hz))), n // 256))
+    m = n // q
+    xd = xa[: m * q].reshape(m, q).mean(axis=1)
+    t = (np.arange(m) * q + (q - 1) / 2.0) / fs_hz
     t = t - t.mean()
-    res = minimize_scalar(lambda f: _lockin_ls(xa, t, float(f))[2],
+    res = minimize_scalar(lambda f: _lockin_ls(xd, t, float(f))[2],
                           bounds=(max(f0 - df, 1e-3), f0 + df), method="bounded",
                           options={"xatol": 1e-6})
     return float(res.x)

@@ -1,7 +1,8 @@
 """Trials out of a session: the steady window of each trial, its estimates and quality flags.
 
-A session is read through ``daq.session`` only, one placement at a time, keeping just the
-three acceleration axes of each trial's steady window (so a 3 h session fits in memory).
+A session is read through ``daq.session`` only, one placement at a time, keeping just each
+trial's steady window projected on the patch's gravity direction, in float32 (so a 3 h
+session stays well under 2 GB: the reader's table of one placement is most of it).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from analysis import estimators, iso2631
 from analysis.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
@@ -36,10 +37,21 @@ EXCLUDING = frozenset({"saturation", "missing_sensor", "too_short"})
 
 @dataclass
 class Window:
-    """One placement's samples inside a trial's steady window."""
+    """One placement's samples inside a trial's steady window, already projected."""
 
     t_ns: NDArray[np.int64]
-    acc_g: NDArray[np.float32]  #: (3, n) ax, ay, az in g
+    a_vert_m_s2: NDArray[np.float32]  #: vertical acceleration, gravity removed
+    saturated: bool = False  #: an axis reached the full scale
+
+    @classmethod
+    def of(cls, t_ns: NDArray[np.int64], ax: ArrayLike, ay: ArrayLike,
+           az: ArrayLike) -> Window:
+        """Window from raw axes in g (projected on their own mean gravity direction)."""
+        sat = any(float(np.max(np.abs(np.asarray(c)))) > SATURATION_G for c in (ax, ay, az))
+        if len(t_ns) < 2:
+            return cls(np.asarray(t_ns, np.int64), np.zeros(len(t_ns), np.float32), sat)
+        a, _ = vertical_acceleration(ax, ay, az)
+        return cls(np.asarray(t_ns, np.int64), a.astype(np.float32), sat)
 
 
 @dataclass
@@ -120,12 +132,11 @@ def analyze_trial(meta: dict[str, Any], windows: dict[str, Window]) -> TrialResu
     for p, w in windows.items():
         if w.t_ns.size < 64:
             continue
-        if np.max(np.abs(w.acc_g)) > SATURATION_G and "saturation" not in res.flags:
+        if w.saturated and "saturation" not in res.flags:
             res.flags.append("saturation")
         if _drops(w.t_ns) and "drops" not in res.flags:
             res.flags.append("drops")
-        a, _ = vertical_acceleration(w.acc_g[0], w.acc_g[1], w.acc_g[2])
-        vert[p] = ((w.t_ns - t0).astype(np.float64) * 1e-9, a)
+        vert[p] = ((w.t_ns - t0).astype(np.float64) * 1e-9, w.a_vert_m_s2.astype(np.float64))
     t_seat, seat = vert["seat"]
     fs = 1.0 / float(np.median(np.diff(t_seat)))
     res.fs_hz = fs
@@ -282,9 +293,10 @@ def _records_meta(rec: Any) -> dict[str, Any]:
 
 
 def extract_windows(session: Any, records: list[Any]) -> list[dict[str, Window]]:
-    """Steady-window samples (ax, ay, az) of each record, per placement, in record order.
+    """Steady-window vertical acceleration of each record, per placement, in record order.
 
-    One placement's full table is loaded at a time and only the windows are kept.
+    One placement's full table is loaded at a time; only the projected windows are kept, and
+    the table is released before the next placement is read.
     """
     out: list[dict[str, Window]] = [{} for _ in records]
     if not records:
@@ -299,11 +311,11 @@ def extract_windows(session: Any, records: list[Any]) -> list[dict[str, Window]]
         t = np.asarray(tab.t_ns)
         i0 = np.searchsorted(t, starts, "left")
         i1 = np.searchsorted(t, ends, "right")
-        for k, (a, b) in enumerate(zip(i0, i1, strict=True)):
+        ax, ay, az = cols["ax"], cols["ay"], cols["az"]
+        for k, (a, b) in enumerate(zip(i0.tolist(), i1.tolist(), strict=True)):
             if b > a:
-                acc = np.stack([np.asarray(cols[c][a:b], np.float32) for c in ("ax", "ay", "az")])
-                out[k][p] = Window(t[a:b].copy(), acc)
-        del tab, cols, t
+                out[k][p] = Window.of(t[a:b].copy(), ax[a:b], ay[a:b], az[a:b])
+        del tab, cols, t, ax, ay, az
     return out
 
 

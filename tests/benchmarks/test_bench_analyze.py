@@ -1,13 +1,20 @@
 """Benchmark: `analyze` on a full study session vs the plain MCAP reader on the same file.
 
-The session (protocols/paper.toml: 108 trials, 1.6 kHz, 4 sensors) is recorded with
-``daq run paper --fast`` into a tmp dir. Floors: analysis ≤ 3× the read time (goal 2×) and
-≤ 2 GB peak memory. Each figure is the median of several repeats, measured in this run.
+The session (protocols/paper.toml: 108 trials at 1.6 kHz, 4 sensors, ~3.2 h, ~1 GB) is
+recorded once with ``daq run paper --rig sim --subject S01 --fast --yes`` (~2 min) and cached
+as ``out/bench/paper.mcap``; delete it to record it again. Then, interleaved so that the load
+of this shared machine hits both alike, each repeated ``REPEATS`` times (median):
+
+- baseline: ``mcap.reader.make_reader(f).iter_messages()`` over every message, decoding nothing;
+- ``analyze paper.mcap --out DIR`` as a subprocess (interpreter start, imports, the full report),
+  its wall time and its own peak RSS (``os.wait4`` gives the rusage of that one child).
+
+Floors: analyze ≤ 3× the read time (goal 2×) and ≤ 2 GB peak RSS.
 """
 
 from __future__ import annotations
 
-import resource
+import os
 import statistics
 import subprocess
 import sys
@@ -18,53 +25,72 @@ import pytest
 from mcap.reader import make_reader
 
 REPEATS = 3
+RATIO_FLOOR = 3.0
+RATIO_GOAL = 2.0
+RSS_FLOOR_MB = 2048.0
+ROOT = Path(__file__).resolve().parents[2]
+CACHE = ROOT / "out" / "bench" / "paper.mcap"
 
 
 @pytest.fixture(scope="module")
-def paper_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("bench") / "paper.mcap"
-    subprocess.run([sys.executable, "-m", "daq", "run", "paper", "--rig", "sim:1", "--subject",
-                    "B01", "--fast", "--yes", "--out", str(path)], check=True,
-                   capture_output=True)
-    return path
+def paper_session() -> Path:
+    """The cached full study session, recorded on first use."""
+    if CACHE.exists() and CACHE.stat().st_size > 100e6:
+        return CACHE
+    CACHE.parent.mkdir(parents=True, exist_ok=True)
+    part = CACHE.with_suffix(".part.mcap")
+    subprocess.run([sys.executable, "-m", "daq", "run", "paper", "--rig", "sim", "--subject",
+                    "S01", "--fast", "--yes", "--out", str(part)], check=True,
+                   capture_output=True, cwd=ROOT)
+    # Renamed only when complete, so an interrupted recording is never taken as the cache.
+    part.replace(CACHE)
+    return CACHE
 
 
-def _read_all(path: Path) -> int:
+def _plain_read(path: Path) -> tuple[float, int]:
+    t = time.perf_counter()
     n = 0
     with path.open("rb") as f:
         for _ in make_reader(f).iter_messages():
             n += 1
-    return n
+    return time.perf_counter() - t, n
 
 
-def _child(code: str) -> tuple[float, float]:
-    """Run ``code`` in a fresh interpreter; returns (seconds, peak RSS in MB) of that child."""
-    prog = ("import resource, time\nt = time.perf_counter()\n" + code
-            + "\nprint(time.perf_counter() - t, "
-              "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
-    out = subprocess.run([sys.executable, "-c", prog], check=True, capture_output=True,
-                         text=True).stdout.split()
-    return float(out[-2]), float(out[-1])
+def _analyze(path: Path, out: Path) -> tuple[float, float]:
+    """Wall time (s) and peak RSS (MB) of one ``analyze PATH --out OUT`` subprocess."""
+    t = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", str(path), "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    _pid, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    if proc.stderr:
+        proc.stderr.close()
+    assert proc.returncode == 0, err
+    return wall, usage.ru_maxrss / 1024  # ru_maxrss is in KiB on Linux
 
 
+@pytest.mark.timeout(3600)
 def test_bench_analyze_vs_plain_read(paper_session: Path, tmp_path: Path) -> None:
-    read_s, analyze_s, rss = [], [], []
+    read_s: list[float] = []
+    ana_s: list[float] = []
+    rss_mb: list[float] = []
+    n = 0
     for i in range(REPEATS):
-        t = time.perf_counter()
-        n = _read_all(paper_session)
-        read_s.append(time.perf_counter() - t)
-        s, mb = _child("from analysis.trials import analyze_session\n"
-                       "from analysis.session_report import write_session_report\n"
-                       f"write_session_report(analyze_session({str(paper_session)!r}), "
-                       f"{str(tmp_path / f'r{i}')!r})")
-        analyze_s.append(s)
-        rss.append(mb)
-    read, ana = statistics.median(read_s), statistics.median(analyze_s)
+        s, n = _plain_read(paper_session)
+        read_s.append(s)
+        s, mb = _analyze(paper_session, tmp_path / f"r{i}")
+        ana_s.append(s)
+        rss_mb.append(mb)
+    read, ana = statistics.median(read_s), statistics.median(ana_s)
     ratio = ana / read
     size_mb = paper_session.stat().st_size / 1e6
-    print(f"\nanalyze (full report) on a 108-trial 1.6 kHz session ({size_mb:.0f} MB, "
-          f"{n} messages): {ana:.2f} s; plain mcap read {read:.2f} s; ratio {ratio:.2f}x "
-          f"(floor 3x, goal 2x); peak RSS {max(rss):.0f} MB (floor 2048 MB); "
-          f"parent maxrss {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
-    assert ratio <= 3.0
-    assert max(rss) <= 2048
+    runs_a, runs_r = (", ".join(f"{x:.1f}" for x in v) for v in (ana_s, read_s))
+    print(f"\nanalyze on a 108-trial 1.6 kHz session ({size_mb:.0f} MB, {n} messages), "
+          f"median of {REPEATS}: analyze {ana:.1f} s (runs {runs_a}); "
+          f"plain mcap read {read:.1f} s (runs {runs_r}); "
+          f"ratio {ratio:.2f}x (floor {RATIO_FLOOR:g}x, goal {RATIO_GOAL:g}x); "
+          f"peak RSS {max(rss_mb):.0f} MB (floor {RSS_FLOOR_MB:.0f} MB)")
+    assert ratio <= RATIO_FLOOR
+    assert max(rss_mb) <= RSS_FLOOR_MB
