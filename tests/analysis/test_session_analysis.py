@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -116,18 +117,38 @@ def test_truncated_session_analyses_what_is_there(session_file: Path, tmp_path: 
 SAMPLE = Path(__file__).parents[2] / "sample_data" / "demo_nominal_200hz.mcap"
 
 
+def _lockin_tolerance(meta: dict[str, str], f_hz: float, gain: float, window_s: float) -> float:
+    """Relative tolerance for a lock-in STHT: 1 %, or 3 standard errors where noise allows no less.
+
+    A sine fit over T seconds of noise with one-sided density S (g²/Hz) has an amplitude standard
+    error sqrt(S / T). The seat carries the sensor noise plus its own small vibration; the head is
+    the mean of two sensors (half the noise power) at ``gain`` times the seat's amplitude. At 1 Hz
+    the 3 mm drive is only 0.012 g, and an 8 s window makes that error about 0.5 %.
+    """
+    s_sensor = (float(meta["noise_density_ug_rthz"]) * 1e-6) ** 2
+    bw = float(meta["bandwidth_hz"])
+    s_seat = s_sensor + float(meta["seat_noise_g"]) ** 2 / bw  # its vibration, spread over the band
+    a_seat = (2 * math.pi * f_hz) ** 2 * 3e-3 / 9.80665
+    se = math.sqrt((s_seat / a_seat**2 + s_sensor / 2 / (gain * a_seat) ** 2) / window_s)
+    return max(0.01, 3 * se)
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(not SAMPLE.exists(), reason="sample session not generated")
-def test_nominal_sample_lockin_matches_the_model_within_1_percent() -> None:
+def test_nominal_sample_lockin_matches_the_model() -> None:
+    """The committed sample (200 Hz): within 1 %, or 3 noise-limited standard errors at 1 Hz."""
     from analysis.model.params import nominal_parameters
     from analysis.model.response import stht
+    from daq.session import open_session
 
+    meta = open_session(str(SAMPLE)).metadata["simulation"]
     an = analyze_session(str(SAMPLE))
     c = an.curves()
     c = c[(c.estimator == "lockin") & (c.location == "head")]
     assert len(c) == 36  # 4 postures x 9 frequencies of protocols/demo.toml
     for post, f, v in zip(c.posture, c.frequency_hz, c.stht_mean, strict=True):
         model = abs(stht(nominal_parameters(), post, [f])[0])
-        assert v == pytest.approx(model, rel=0.01), (post, f)
+        tol = _lockin_tolerance(meta, f, model, window_s=8.0)  # demo: 10 s hold, 2 s settle
+        assert tol <= 0.02
+        assert v == pytest.approx(model, rel=tol), (post, f, tol)
     bias = an.peak_ratio_bias()
     assert bias[bias.location == "head"].bias_mean.max() < 0  # the study's estimator reads low
