@@ -238,8 +238,8 @@ class Runner:
             self._next_trial()
             while self.state not in (S.DONE, S.ABORTED):
                 self.step()
-        except KeyboardInterrupt:
-            self._abort("interrupted by Ctrl-C")
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP turned into one by the CLI
+            self._abort(f"interrupted by {exc or 'Ctrl-C'}")
         finally:
             self.exciter.stop()
         flush = getattr(self.rig, "flush", None)
@@ -393,7 +393,7 @@ class Runner:
             f"Subject in posture {t.posture} and motor at {t.frequency_hz:g} Hz? (y to start"
             if self.exciter.manual else
             f"Subject in posture {t.posture}? (y to start the plate at {t.frequency_hz:g} Hz")
-        q += ", s to skip)"
+        q += f', s to skip)\nTell the subject: "{posture.instruction}"'
         no_reason = (self.protocol.posture(t.posture).limit_reason if t.confirm
                      else "declined by operator")
         self._ask(q, True, self._start_vibration, lambda: self._skip(no_reason))

@@ -9,7 +9,10 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import signal
+import threading
 import uuid
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -169,7 +172,8 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             fast: bool, yes: bool, operator: str, notes: str,
             live_opts: LiveOptions, rate_hz: float | None = None) -> tuple[int, bool]:
     """Run and record (``rate_hz``: the simulated rig's rate, Hz); returns the exit code
-    (0 done, 1 aborted or write error, 130 Ctrl-C) and whether the file was closed complete."""
+    (0 done, 1 aborted or write error, 130 interrupted: Ctrl-C, SIGTERM, SIGHUP) and whether
+    the file was closed complete."""
     from daq.cli.wiring import make_rig
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
@@ -236,7 +240,8 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
                         tick_s=0.1 if fast else 0.05, max_tick_s=1.0 if fast else None,
                         initial_vdv_m_s175=_kept_vdv(session))
         try:
-            result = runner.run()
+            with _signals_end_the_run():
+                result = runner.run()
         finally:
             close = getattr(op, "close", None)
             if callable(close):
@@ -247,7 +252,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         typer.echo(f"{result.message}; session file {path} ({size_mb:.1f} MB)")
         if result.state.value == "done":
             code = 0
-        elif "Ctrl-C" in result.message:
+        elif "interrupted by" in result.message:
             code = 130
     except SessionWriteError as exc:
         typer.echo(f"error: recording stopped: {exc}", err=True)
@@ -260,6 +265,25 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             dash.close()
         rig.close()
     return code, complete
+
+
+@contextlib.contextmanager
+def _signals_end_the_run() -> Iterator[None]:
+    """A closed terminal (SIGHUP) or a plain kill (SIGTERM) ends the run as Ctrl-C does: the
+    trial in progress is aborted with its reason and the session file is completed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread (e.g. some test runners)
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, interrupt) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _kept_vdv(session: Any) -> float:
