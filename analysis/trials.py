@@ -148,12 +148,15 @@ def analyze_trial(meta: dict[str, Any], windows: dict[str, Window]) -> TrialResu
         f = res.f_plate_hz
     if abs(f - res.frequency_hz) > max(FREQ_TOL_HZ, FREQ_TOL_REL * res.frequency_hz):
         res.flags.append("frequency_off")
-    # Whole cycles of the measured drive, so the fits and the rms see no partial cycle.
-    span = np.floor(t_seat[-1] * f) / f
+    # Only where every sensor has samples (np.interp would hold the edge value outside), and
+    # whole cycles of the measured drive, so the fits and the rms see no partial cycle.
+    t_lo = max(float(tt[0]) for tt, _ in vert.values())
+    t_hi = min(float(tt[-1]) for tt, _ in vert.values())
+    span = np.floor((t_hi - t_lo) * f) / f
     if span * f < 3:
         res.flags.append("too_short")
         return res
-    keep = t_seat <= span
+    keep = (t_seat >= t_lo) & (t_seat <= t_lo + span)
     t, seat = t_seat[keep], seat[keep]
     res.window_s = float(t[-1] - t[0])
     on_grid = {p: np.interp(t, tt, a) for p, (tt, a) in vert.items() if p != "seat"}
