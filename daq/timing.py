@@ -1,18 +1,22 @@
 """Per-sensor clock model: sample times rebuilt from bursty host receive times.
 
 WIT frames carry no counter and no timestamp; all the host knows is when each read returned
-(``t_host``) and how many samples it held. The last sample of a read cannot have arrived after
-the read returned, so the points (k_last, t_host) lie on or above the line
-``t = a + b·k`` of the device clock (k the sample index, b the true sample period), and their
-lower envelope is that line. The model fits it robustly — iterated least squares on the points
-nearest the envelope, the way Lab Streaming Layer's dejittering rejects late arrivals — and
-gives each sample ``t = a + b·k``.
+(``t_host``) and how many samples it held. The last sample of a read cannot have arrived
+before it was generated, so the points (k_last, t_host) lie on or above the line
+``t = a + b·k`` of the device clock (k the sample index, b the true sample period): the line
+is their lower envelope, and each sample gets ``t = a + b·k``. Over short spans the line is
+the lower hull's supporting line of least mean residual; over longer ones a least-squares
+line through the floors of 2 s stretches (steadier in slope when read and write cadences
+beat), set onto the envelope of the newest 16 s. The newest stretch is left out of the fit,
+so a step not yet judged cannot tilt it.
 
-A dropped sample shifts every later point up by one period. When the floor of the residuals
-over the last ``detect_s`` rises by more than ``drop_threshold`` periods above the floor of the
-reads just before, the model counts the jump (rounded to whole samples) as suspected drops and
-moves the index of the later points on, so the gap shows in the sample times and the fit stays
-straight. A step back down undoes it (a latency spike, not a loss).
+A dropped sample lifts every later point by one period, for good. A drop is counted when the
+floor of the newest stretch sits, in whole periods, above the envelope, on two updates in a
+row. How long that stretch must be depends on how much the floor wanders by itself: 1 or 2 s
+when the floors of its quarters over the history held within 0.3 periods, else 4 or 8 s (a
+beating cadence); a silence (a disconnect) is judged over 0.2 s. The index of the later reads
+then moves on, so the gap shows in the sample times; samples already returned keep theirs.
+Refits never jump the emitted times: the change is slewed away, ``slew`` periods a sample.
 """
 
 from __future__ import annotations
@@ -23,12 +27,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 IntArray = NDArray[np.int64]
-#: fraction of a period by which a rise must exceed whole periods to count as a drop
-WRAP_MARGIN = 0.002
+FloatArray = NDArray[np.float64]
+
+
+def _lower_hull(x: FloatArray, y: FloatArray) -> list[int]:
+    """Indices of the lower convex hull of points sorted by strictly increasing ``x``."""
+    hull: list[int] = []
+    xs, ys = x.tolist(), y.tolist()
+    for i in range(len(xs)):
+        while len(hull) >= 2:
+            o, p = hull[-2], hull[-1]
+            if (xs[p] - xs[o]) * (ys[i] - ys[o]) - (ys[p] - ys[o]) * (xs[i] - xs[o]) <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    return hull
 
 
 class ClockModel:
-    """Robust linear fit of host receive time against sample index, for one sensor.
+    """Lower-envelope linear fit of host receive time against sample index, for one sensor.
 
     ``nominal_hz`` (the configured rate) is used only until the data span enough time
     to fit the period; the fitted ``rate_hz`` then follows the device's own clock.
@@ -38,20 +56,31 @@ class ClockModel:
         self,
         nominal_hz: float,
         *,
-        window_s: float = 10.0,
-        detect_s: float = 0.3,
+        window_s: float = 60.0,
+        after_s: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0),
         settle_s: float = 2.0,
         refit_s: float = 0.25,
-        drop_threshold: float = 0.6,
+        chunk_s: float = 2.0,
+        anchor_s: float = 16.0,
+        slew: float = 0.05,
     ) -> None:
         if not nominal_hz > 0:
             raise ValueError(f"nominal rate must be positive, got {nominal_hz} Hz")
         self.nominal_hz = float(nominal_hz)
         self._window_ns = window_s * 1e9
-        self._detect_ns = detect_s * 1e9
+        self._posts_ns = [s * 1e9 for s in after_s]
+        self._post_ns = self._posts_ns[0]  # newest stretch left out of the fit
+        self._fast_ns = 0.2e9  # post stretch for silences
+        self._silence_ns = 0.1e9  # a floor this far up is a silence, not latency
+        self._steady = 0.3  # spread of quarter floors, periods, for a short stretch
+        self._lever = 2.0  # fitted span, in post stretches, before steps are judged
+        self._quarters = 8  # quarter stretches of history whose floors must stay close
         self._settle_ns = settle_s * 1e9
         self._refit_ns = refit_s * 1e9
-        self._drop_threshold = drop_threshold
+        self._chunk_ns = chunk_s * 1e9
+        self._bucket_ns = 0.05e9  # envelope candidates for the hull: one per 50 ms
+        self._anchor_ns = anchor_s * 1e9
+        self._slew = slew  # largest correction per sample, in periods
         self._t0: int | None = None
         self._K = np.empty(0)  # timing index of each read's last sample (drops included)
         self._T = np.empty(0)  # receive time of each read, ns since the first read
@@ -61,6 +90,9 @@ class ClockModel:
         self._last_fit_T = -np.inf
         self._span_ns = 0.0  # time since the first read
         self._last_t_ns: int | None = None
+        self._offset = 0.0  # emitted minus fitted time still to slew away, ns
+        self._offset_c = 0  # received-sample count at which _offset holds
+        self._pending = 0  # drop size seen at the last update, not yet confirmed
         #: samples received since start
         self.samples = 0
         #: suspected dropped samples since start
@@ -113,17 +145,26 @@ class ClockModel:
             cut = int(np.argmin(old))
             self._K, self._T, self._C = self._K[cut:], self._T[cut:], self._C[cut:]
 
-        if self._span_ns >= self._settle_ns:
+        m = t.size
+        total = int(n.sum())
+        c0 = self.samples - total  # received-sample count of the first new sample
+        k0 = float(self._K[-m] - n[0] + 1)  # its index, before any shift below
+        if self._span_ns >= self._settle_ns + self._posts_ns[0]:
             self._detect_drops()
         if self._T[-1] - self._last_fit_T >= self._refit_ns or self._span_ns < self._settle_ns:
+            a, b = self._a, self._b
             self._fit()
-
-        m = t.size
+            if self._span_ns >= self._settle_ns:
+                # keep emitted times continuous across the refit; the jump is slewed away
+                jump = self._a - a + (self._b - b) * k0
+                self._offset = float(self._offset_at(np.array([c0]))[0]) - jump
+                self._offset_c = c0
         k_last = self._K[-m:]
-        total = int(n.sum())
         starts = np.cumsum(n) - n
         k = np.repeat(k_last - n + 1, n) + (np.arange(total) - np.repeat(starts, n))
-        times = self._t0 + np.rint(self._a + self._b * k).astype(np.int64)
+        # the slew runs on samples received, so a drop's gap is not slewed away
+        offset = self._offset_at(c0 + np.arange(total, dtype=np.float64))
+        times = self._t0 + np.rint(self._a + self._b * k + offset).astype(np.int64)
         # strictly increasing even when a refit moves the line back a little
         ramp = np.arange(total, dtype=np.int64)
         if self._last_t_ns is not None:
@@ -132,68 +173,136 @@ class ClockModel:
         self._last_t_ns = int(times[-1])
         return times
 
+    def _offset_at(self, c: FloatArray) -> FloatArray:
+        """Slew offset left at received-sample counts ``c``, ns (``slew`` periods less a sample)."""
+        done = self._slew * self._b * np.maximum(c - self._offset_c, 0.0)
+        left: FloatArray = np.sign(self._offset) * np.maximum(abs(self._offset) - done, 0.0)
+        return left
+
     def _fit(self) -> None:
         K, T = self._K, self._T
         self._last_fit_T = float(T[-1])
+        # a step not yet confirmed as a drop must not tilt the line: leave out the newest
+        # after_s once there is enough older data
+        end = int(np.searchsorted(T, T[-1] - self._post_ns))
+        if T[end - 1] - T[0] < 1e9 if end > 0 else True:
+            end = T.size
+        K, T = K[:end], T[:end]
         if T.size < 3 or T[-1] - T[0] < 0.1e9:
             # too little data for a slope: keep the period, put the line on the envelope
             self._a = float(np.min(T - self._b * K))
             return
         a, b = self._a, self._b
-        # the lower quartile's order statistic: the same points as `r <= np.quantile(r, 0.25)`
-        # (linear interpolation never reaches the next value up), at a fraction of the cost
-        q = int(0.25 * (T.size - 1))
-        for _ in range(3):
+        k_ref = float(K[0])
+        span = float(T[-1]) - float(T[0])
+        # Short spans: the lower hull, and of its supporting lines the one of least mean
+        # residual (the edge over the mean index). Longer ones: a least-squares line through
+        # the floors of chunk_s stretches, whose slope is far steadier than that of any one
+        # hull edge (two floors a few seconds apart) when read and write cadences beat.
+        chunk = self._chunk_ns if span >= 3 * self._chunk_ns else self._bucket_ns
+        bucket = ((T - T[0]) // chunk).astype(np.int64)
+        starts = np.flatnonzero(np.diff(bucket, prepend=-1))
+        counts = np.diff(np.append(starts, T.size))
+        x_mean = float(K.mean()) - k_ref
+        for _ in range(4):
             r = T - (a + b * K)
-            m = r <= np.partition(r, q)[q]
-            if int(m.sum()) < 3:
+            lows = np.minimum.reduceat(r, starts)
+            at_low = np.flatnonzero(r == np.repeat(lows, counts))
+            pick = at_low[np.unique(bucket[at_low], return_index=True)[1]]  # one per stretch
+            x, y = K[pick] - k_ref, r[pick]
+            if chunk == self._chunk_ns:
+                xc = x - x.mean()
+                slope = float(xc @ (y - y.mean())) / float(xc @ xc)
+            else:
+                hull = _lower_hull(x, y)
+                if len(hull) < 2:
+                    break
+                hx, hy = x[hull], y[hull]
+                e = int(np.clip(np.searchsorted(hx, x_mean) - 1, 0, hx.size - 2))
+                slope = float((hy[e + 1] - hy[e]) / (hx[e + 1] - hx[e]))
+            a, b = a - slope * k_ref, b + slope
+            if abs(slope) < 1e-7 * b:
                 break
-            km, tm = K[m], T[m]
-            k_mean, t_mean = float(km.sum()) / km.size, float(tm.sum()) / tm.size
-            kc = km - k_mean
-            denom = float(kc @ kc)
-            if denom <= 0:
-                break
-            b = float(kc @ (tm - t_mean)) / denom
-            a = t_mean - b * k_mean
-        if b > 0:
-            self._a, self._b = a, b
+        if b <= 0:
+            return
+        # sit the line on the envelope of the newest part of the window, where it is used
+        recent = T[-1] - self._anchor_ns <= T
+        a += float(np.min(T[recent] - (a + b * K[recent])))
+        self._a, self._b = a, b
 
     def _detect_drops(self) -> None:
         K, T = self._K, self._T
-        i0 = int(np.searchsorted(T, T[-1] - self._detect_ns))
-        n_recent = T.size - i0
-        if n_recent < 3 or i0 < 3:
-            return
+        now = float(T[-1])
         # drops are rare: if the fitted rate and the counted one disagree, the fit is still
         # settling (a burst of stale bytes at open, say), and steps mean nothing yet
-        counted_hz = (self._C[-1] - self._C[0]) / max(T[-1] - T[0], 1.0) * 1e9
+        # (counted over the reads the line was fitted to, drops found so far included, so
+        # that a silence not yet found does not hold back its own detection)
+        j = max(1, int(np.searchsorted(T, now - self._post_ns)) - 1)
+        counted_hz = (K[j] - K[0]) / max(float(T[j] - T[0]), 1.0) * 1e9
         if abs(self.rate_hz / max(counted_hz, 1e-9) - 1) > 0.02:
+            self._pending = 0
             return
-        r = T - (self._a + self._b * K)
-        recent = float(np.min(r[i0:]))
-        # a drop is a step up between neighbours: the last detect_s against as many reads
-        # just before it (a slow drift of the envelope is no step)
-        prev = r[max(0, i0 - max(n_recent, 5)) : i0]
-        step = recent - float(np.min(prev))
-        if step < -self._drop_threshold * self._b and self._shift > 0:
-            # reads back early against the moved-on line: what looked like a drop was a
-            # latency spike longer than detect_s (a starved host); take it back
-            d = min(self._shift, round(-step / self._b))
-            self._K[i0:] -= d
-            self._shift -= d
-            self.suspected_drops = max(0, self.suspected_drops - d)
+        r = (T - (self._a + self._b * K)) / self._b  # residuals in periods
+        # How low the floor of a stretch gets depends on how the read and write cadences
+        # beat: over 2 s it can sit a period above the envelope, over 8 s hardly half of one.
+        # A short stretch is trusted only if, over the history, the floors of its quarters
+        # all stayed within `_steady` periods of each other; else the longest one is used.
+        # A silence (a disconnect) lifts the floor by far more than latency ever holds a
+        # read back: that needs no long stretch to tell, and must show in the times at once.
+        i_post = int(np.searchsorted(T, now - self._fast_ns))
+        if T.size - i_post >= 3 and float(r[i_post:].min()) >= self._silence_ns / self._b:
+            i_pre = int(np.searchsorted(T, now - 2 * self._fast_ns))
+        else:
+            found = self._stretch(r, now)
+            if found is None:
+                self._pending = 0
+                return
+            i_pre, i_post = found
+        # the line was fitted to reads older than the post stretch, so a fresh step sits
+        # above it: with no drop the floor lands within half a period of the envelope, with
+        # d drops d periods higher
+        post = float(r[i_post:].min())
+        d = round(post - 0.25)
+        if d < 1:
+            self._pending = 0
             return
-        if step <= self._drop_threshold * self._b:
+        # confirm at the next update that the step persists; a silence's size is known only
+        # to about a percent from a few reads, and the lower floor is the truer one
+        if self._pending == 0 or abs(d - self._pending) > d // 100:
+            self._pending = d
             return
-        d = max(1, round(step / self._b))
-        # A rise of exactly one period to the top of the window's band is ambiguous: reads in
-        # step with the samples (USB frames, simulated polls) make the envelope drift through
-        # one period and wrap back by just that. Jitter puts a real drop above it. The times
-        # move on either way; only the count waits for clearer evidence.
-        band = recent - float(np.min(r))
-        counted = d if (d > 1 or band > (1 + WRAP_MARGIN) * self._b) else 0
-        # only the reads known to be late move on: earlier ones may be either side of the drop
-        self._K[i0:] += d
+        d = min(d, self._pending)
+        self._pending = 0
+        # the drop lies after the last read still near the old floor; shifting reads from
+        # there keeps every shifted point on or above the line
+        low = np.flatnonzero(r[i_pre:] < d - 0.25)
+        j = i_pre + (int(low[-1]) + 1 if low.size else 0)
+        self._K[j:] += d
         self._shift += d
-        self.suspected_drops += counted
+        self.suspected_drops += d
+
+    def _stretch(self, r: FloatArray, now: float) -> tuple[int, int] | None:
+        """Start of the pre and of the post stretch to judge a step by (None: not yet)."""
+        T = self._T
+        post_ns = self._posts_ns[-1]
+        for cand in self._posts_ns[:-1]:
+            # the history ends before the stretch ahead of the post one, so that a drop
+            # between them does not spoil it
+            edges = now - 2 * cand - 0.25 * cand * np.arange(self._quarters, 0, -1)
+            if edges[0] < T[0]:
+                break
+            idx = np.searchsorted(T, np.append(edges, now - 2 * cand))
+            if np.any(np.diff(idx) < 2):
+                continue
+            floors = np.minimum.reduceat(r[: idx[-1]], idx[:-1])
+            if float(floors.max() - floors.min()) < self._steady:
+                post_ns = cand
+                break
+        i_post = int(np.searchsorted(T, now - post_ns))
+        i_pre = int(np.searchsorted(T, now - 2 * post_ns))
+        # the line's slope is known only as well as the floors over its span allow; it is
+        # carried over the post stretch, so that span must be long against it
+        if now - (1 + self._lever) * post_ns < T[0] or T.size - i_post < 3 or i_post - i_pre < 3:
+            return None
+        self._post_ns = post_ns
+        return i_pre, i_post

@@ -63,7 +63,10 @@ def test_jittered_bursty_arrivals_give_steady_times_and_one_drop() -> None:
     err = (t - t_true).astype(np.float64)
     settled = np.arange(t.size) > 4 * 1600  # after the fit has settled
     err = err[settled]
-    far_from_drop = np.abs(np.nonzero(settled)[0] - 16_000) > 0.5 * 1600
+    # the drop is confirmed only once the floor has stayed up for after_s (2 s): samples
+    # between the drop and that moment keep the times they were given, one period early
+    k = np.nonzero(settled)[0]
+    far_from_drop = (k < 16_000 - 800) | (k > 16_000 + 2.5 * 1600)
     err_ok = err[far_from_drop]
     # a constant latency offset is unknowable; the scatter around it must be far below a
     # sample period, although single reads arrive up to 30 ms late
@@ -71,7 +74,7 @@ def test_jittered_bursty_arrivals_give_steady_times_and_one_drop() -> None:
     # and the gap shows in the times: one period more between the samples around the drop
     gaps = np.diff(t)
     big = int(np.argmax(gaps))
-    assert abs(big - 16_000) < 0.5 * 1600
+    assert 16_000 <= big < 16_000 + 2.5 * 1600
     assert gaps[big] == pytest.approx(2 / rate * 1e9, rel=0.1)
 
 
@@ -108,3 +111,64 @@ def test_delivered_rate_falls_when_silent() -> None:
     assert model.delivered_hz(int(t_host[-1]) + 10_000_000_000) == 0.0
     with pytest.raises(ValueError, match="positive"):
         ClockModel(0.0)
+
+
+def beating_reads(
+    seconds: float, *, drop_at: tuple[int, ...] = (), seed: int = 11
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """A device writing its due samples every ~5 ms, a host reading every ~20 ms + jitter.
+
+    The two cadences beat, so which write a read just missed wanders slowly; now and then
+    a latency burst holds a read back by up to 30 ms.
+    """
+    rng = np.random.default_rng(seed)
+    rate = 1600.0 * (1 + 30e-6)
+    writes = np.cumsum(rng.normal(5.08e6, 0.15e6, int(seconds / 5e-3) + 10)) + 1e9
+    n_samples = int((writes[-1] - 1e9) * rate / 1e9)
+    gen = 1e9 + np.arange(n_samples) / rate * 1e9
+    keep = np.ones(n_samples, bool)
+    keep[list(drop_at)] = False
+    # each sample leaves with the first write after it was generated
+    sent_at = writes[np.searchsorted(writes, gen)[keep].clip(0, writes.size - 1)]
+    gaps = 20.2e6 + rng.exponential(0.3e6, int(seconds / 0.02) + 10)
+    burst = rng.random(gaps.size) < 0.01
+    gaps[burst] += rng.uniform(2e6, 30e6, int(burst.sum()))
+    reads = np.cumsum(gaps) + 1e9
+    which = np.searchsorted(reads, sent_at + 50e3)
+    ok = which < reads.size
+    idx, counts = np.unique(which[ok], return_counts=True)
+    return reads[idx].astype(np.int64), counts.astype(np.int64)
+
+
+@pytest.mark.slow
+def test_beating_read_and_write_cadences_give_no_false_drops() -> None:
+    t_host, n = beating_reads(600.0)
+    model = ClockModel(1600.0)
+    t = feed(model, t_host, n)
+    assert model.suspected_drops == 0
+    settled = t[4 * 1600 :]
+    assert np.diff(settled).max() < 1.5 / 1600 * 1e9
+
+
+@pytest.mark.parametrize("lost", [(40_000,), tuple(range(40_000, 40_003))])
+def test_beating_cadences_still_show_real_drops(lost: tuple[int, ...]) -> None:
+    t_host, n = beating_reads(40.0, drop_at=lost)
+    model = ClockModel(1600.0)
+    feed(model, t_host, n)
+    assert model.suspected_drops == len(lost)
+
+
+def test_a_silence_shows_as_a_gap_at_once() -> None:
+    # a disconnect of 1.5 s under beating cadences, where small steps take 8 s to judge:
+    # the gap must still show in the times within a fraction of a second
+    lost = tuple(range(40_000, 40_000 + 2_400))
+    t_host, n = beating_reads(40.0, drop_at=lost)
+    model = ClockModel(1600.0)
+    t = feed(model, t_host, n)
+    assert model.suspected_drops == pytest.approx(2_400, abs=2)
+    gaps = np.diff(t)
+    big = int(np.argmax(gaps))
+    assert gaps[big] > 1e9
+    # counted in samples received after the silence, the gap comes within 0.5 s
+    assert 40_000 <= big < 40_000 + 800
+    assert np.all(gaps > 0)
