@@ -237,7 +237,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         # time per poll, never past a deadline of the runner (the sensors still cut 100 ms
         # batches); a real one polls every 50 ms, for commands to act at once.
         runner = Runner(proto, plan, rig, bus, clock, exciter, op, on_prompt=on_prompt,
-                        tick_s=0.1 if fast else 0.05, max_tick_s=1.0 if fast else None,
+                        tick_s=0.1 if fast else 0.05, max_tick_s=4.0 if fast else None,
                         initial_vdv_m_s175=_kept_vdv(session))
         try:
             with _signals_end_the_run():

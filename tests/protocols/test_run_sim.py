@@ -301,7 +301,7 @@ def test_full_disk_stops_cleanly(short: Path, tmp_path: Path,
     real = SessionWriter
 
     def limited(p: Any, **kw: Any) -> SessionWriter:
-        return real(FullDisk(Path(p), 1_000_000), **kw)
+        return real(FullDisk(Path(p), 300_000), **kw)  # well below the 2-trial session
 
     monkeypatch.setattr(daq.session, "SessionWriter", limited)
     res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S01",
