@@ -9,10 +9,7 @@ from pathlib import Path
 import pandas as pd
 import typer
 
-
-def _fail(msg: str) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(2)
+from daq.cli.errors import fail
 
 
 def _warn(msg: str) -> None:
@@ -59,7 +56,7 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     try:
         an = analyze_session(str(path))
     except AnalysisError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     out_dir = out or Path("out") / path.stem
     rep = write_session_report(an, out_dir)
     for w in an.warnings:
@@ -80,7 +77,7 @@ def _rerun(path: Path, an: object, rerun: Path | None, view: bool) -> None:
     try:
         from analysis import rerun_export
     except ImportError:
-        raise _fail("the Rerun export is not available in this installation") from None
+        raise fail("the Rerun export is not available in this installation") from None
     from daq.session import open_session
 
     target = rerun or Path("out") / f"{path.stem}.rrd"
@@ -120,7 +117,7 @@ def register(app: typer.Typer) -> None:
         try:
             g = analyze_group([str(p) for p in paths], fit_model=fit)
         except GroupError as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         rep = write_group_report(g, out)
         for w in g.warnings:
             _warn(w)
