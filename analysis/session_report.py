@@ -65,14 +65,20 @@ def posture_label(post: str) -> str:
     return f"{post} {p.label}" if p is not None else post
 
 
-def sig(v: Any, digits: int = 4) -> str:
-    """``v`` to ``digits`` significant figures (``–`` for missing values)."""
+def _number(v: Any) -> float | str:
+    """``v`` as a finite float, or the text a table shows instead (``–`` for missing values)."""
     try:
         x = float(v)
     except (TypeError, ValueError):
         return str(v)
-    if not math.isfinite(x):
-        return "–"
+    return x if math.isfinite(x) else "–"
+
+
+def sig(v: Any, digits: int = 4) -> str:
+    """``v`` to ``digits`` significant figures (``–`` for missing values)."""
+    x = _number(v)
+    if isinstance(x, str):
+        return x
     if x == 0:
         return "0"
     out = f"{x:#.{digits}g}"  # '#' keeps trailing zeros: a column reads 1.200, 1.369
@@ -83,12 +89,9 @@ def sig(v: Any, digits: int = 4) -> str:
 
 def fixed(v: Any, decimals: int = 1) -> str:
     """``v`` with ``decimals`` decimals (``–`` for missing values)."""
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    if not math.isfinite(x):
-        return "–"
+    x = _number(v)
+    if isinstance(x, str):
+        return x
     out = f"{x:.{decimals}f}"
     return out[1:] if out.startswith("-") and float(out) == 0 else out  # no "-0.0"
 
