@@ -51,11 +51,14 @@ def run_demo(out: Path, subjects: int, *, echo: Callable[[str], None] = print,
         paths = list(pool.map(lambda s: record_subject(s, sessions), seeds))
     echo(f"  recorded in {time.monotonic() - t0:.0f} s")
     reports: dict[str, Path] = {}
+    analyses = []
     for p in paths:
-        rep = write_session_report(analyze_session(str(p)), out / p.stem)
+        an = analyze_session(str(p))
+        rep = write_session_report(an, out / p.stem)
+        analyses.append(an)
         reports[p.stem] = rep.html
         echo(f"  analysed {p.name}")
-    g = analyze_group([str(p) for p in paths])
+    g = analyze_group(analyses)  # each session is analysed once
     links = {s: os.path.relpath(h, out / "group") for s, h in reports.items()}
     grep = write_group_report(g, out / "group", session_links=links)
     reports["group"] = grep.html

@@ -9,6 +9,7 @@ from __future__ import annotations
 import html
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,16 +100,23 @@ def _mark(p: float) -> str:
     return "**" if p < 0.01 else "*" if p < 0.05 else ""
 
 
-def load_cohort(paths: list[str]) -> tuple[dict[str, SessionAnalysis], str, list[str]]:
-    """Analyse every session and merge those of one subject; refuse mixed protocols."""
+def load_cohort(
+    sessions: Sequence[str | SessionAnalysis],
+) -> tuple[dict[str, SessionAnalysis], str, list[str]]:
+    """Analyse every session (a path, or one already analysed) and merge those of one
+    subject; refuse mixed protocols."""
     by_subject: dict[str, list[SessionAnalysis]] = {}
     protocols: dict[str, list[str]] = {}
     warnings: list[str] = []
-    for p in paths:
-        try:
-            an = analyze_session(p)
-        except AnalysisError as exc:
-            raise GroupError(str(exc)) from None
+    for item in sessions:
+        if isinstance(item, SessionAnalysis):
+            an, p = item, ", ".join(item.sources)
+        else:
+            p = item
+            try:
+                an = analyze_session(p)
+            except AnalysisError as exc:
+                raise GroupError(str(exc)) from None
         by_subject.setdefault(an.subject, []).append(an)
         protocols.setdefault(an.protocol, []).append(p)
         warnings += [f"{p}: {w}" for w in an.warnings]
@@ -120,9 +128,11 @@ def load_cohort(paths: list[str]) -> tuple[dict[str, SessionAnalysis], str, list
     return subjects, next(iter(protocols)), warnings
 
 
-def analyze_group(paths: list[str], *, fit_model: bool = True) -> GroupAnalysis:
-    """Cohort statistics over the session files ``paths`` (at least two subjects)."""
-    subjects, protocol, warnings = load_cohort(paths)
+def analyze_group(
+    sessions: Sequence[str | SessionAnalysis], *, fit_model: bool = True
+) -> GroupAnalysis:
+    """Cohort statistics over session files or their analyses (at least two subjects)."""
+    subjects, protocol, warnings = load_cohort(sessions)
     if len(subjects) < 2:
         raise GroupError(f"paired statistics need at least two subjects; got {len(subjects)} "
                          f"({', '.join(subjects)})")
