@@ -211,4 +211,6 @@ def test_sigterm_reports_exactly_what_the_host_can_receive(
     dec = Decoder()
     assert dec.feed(got).n_samples == len(got) // 11
     assert dec.stats.bytes_skipped == 0
-    assert dev.stop() == 0
+    # one SIGTERM and the host's close are enough: the device exits cleanly by itself (a second
+    # SIGTERM here could land during interpreter shutdown, where the default action kills it)
+    assert dev.proc.wait(timeout=10) == 0
