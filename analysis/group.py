@@ -143,7 +143,7 @@ def analyze_group(
                       ignore_index=True)
     peaks = peaks[peaks.estimator.isin(ESTIMATORS)]
     subject_peaks = peaks[["subject", "posture", "estimator", "location", "peak",
-                           "resonance_hz"]].reset_index(drop=True)
+                           "resonance_hz", "at_band_edge"]].reset_index(drop=True)
     postures = sorted(set(peaks.posture))
     if "a0" not in postures:
         raise GroupError("no a0 (reference posture) trials in the sessions: nothing to compare")
@@ -392,7 +392,10 @@ def _peaks_table(g: GroupAnalysis) -> pd.DataFrame:
             x = sp[(sp.posture == post) & (sp.estimator == est)]
             row[f"peak STHT, {sr.EST_LABEL[est]}"] = _mean_sd_ci(x.peak.to_numpy(float))
         x = sp[(sp.posture == post) & (sp.estimator == "lockin")]
-        row["frequency of peak (Hz), lock-in"] = _mean_sd_ci(x.resonance_hz.to_numpy(float), 2)
+        edge = int(x.at_band_edge.astype(bool).sum())
+        row["frequency of peak (Hz), lock-in"] = (
+            _mean_sd_ci(x.resonance_hz.to_numpy(float), 2)
+            + (f" — at the band edge in {edge} of {len(x)}" if edge else ""))
         row["subjects"] = str(len(x))
         rows.append(row)
     return pd.DataFrame(rows)
@@ -444,6 +447,25 @@ def _per_frequency_matrix(pf: pd.DataFrame, est: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _fit_table(fit: dict[str, Any]) -> pd.DataFrame:
+    """Fitted parameters with their standard errors, and whether the data determine them."""
+    from analysis.model.params import ModelParams
+    nominal = ModelParams()
+    rows = []
+    for name, v, se in zip(fit.get("names", []), fit.get("values", []), fit.get("stderr", []),
+                           strict=True):
+        rel = abs(se / v) if v else math.inf
+        unit = "N/m" if name.startswith("k") else "N·s/m" if name.startswith("c") else "kg"
+        rows.append({"parameter": name, "unit": unit,
+                     "nominal value": sr.sig(getattr(nominal, name), 4),
+                     "fitted value": sr.sig(v, 4),
+                     "standard error": sr.sig(se, 2),
+                     "relative error (%)": sr.fixed(100.0 * rel, 0) if math.isfinite(rel)
+                     else "–",
+                     "determined by the data": "yes" if rel <= 0.5 else "no"})
+    return pd.DataFrame(rows)
+
+
 def _model_table(m: pd.DataFrame) -> pd.DataFrame:
     m = m[m.estimator.isin(SHOWN)]
     rows = []
@@ -484,10 +506,16 @@ def _plain_summary(g: GroupAnalysis) -> str:
         ci = (f", 95 % CI {sr.fixed(r.reduction_ci_low)} to {sr.fixed(r.reduction_ci_high)} %"
               if math.isfinite(r.reduction_ci_low) else "")
         study = (f"; study method {sr.fixed(s.mean_reduction_pct)} %" if s is not None else "")
+        sp = g.subject_peaks
+        pk = sp[(sp.posture == post) & (sp.location == "head") & (sp.estimator == "lockin")]
+        n_edge = int(pk.at_band_edge.astype(bool).sum())
+        edge = (f"; its peak lies at the edge of the tested band in {n_edge} of {len(pk)} "
+                "subjects, so this compares the largest values measured, not resonances"
+                if n_edge else "")
         items.append(f"<li><b>{html.escape(sr.posture_label(post))}</b>: peak reduced by "
                      f"{sr.fixed(r.mean_reduction_pct)} %{ci} (lock-in{study}), {verdict} "
                      f"(P<sub>t</sub> {html.escape(sr.p_eq(r.ttest_p))}, P<sub>W</sub> "
-                     f"{html.escape(sr.p_eq(r.wilcoxon_p))}).</li>")
+                     f"{html.escape(sr.p_eq(r.wilcoxon_p))}){edge}.</li>")
     pf = g.per_frequency
     if len(pf):
         s = pf[(pf.estimator == "lockin") & (pf.ttest_p_holm < 0.05)]
@@ -533,13 +561,14 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
     head_tests = g.tests[g.tests.location == "head"]
     fit_html = ""
     if g.fit:
-        fp = pd.DataFrame({"parameter": g.fit.get("names", []),
-                           "fitted value": [sr.sig(v) for v in g.fit.get("values", [])],
-                           "standard error": [sr.sig(v, 2) for v in g.fit.get("stderr", [])]})
+        fp = _fit_table(g.fit)
         fit_html = (f"<p>Fitted to the cohort-mean a0 lock-in curve (R² = "
                     f"{sr.sig(g.fit.get('r_squared'), 3)}"
                     f"{'' if g.fit.get('success') else ', the fit did not converge'}); the "
-                    "other parameters keep their nominal values.</p>" + sr._table_html(fp))
+                    "other parameters keep their nominal values.</p>" + sr._table_html(fp)
+                    + "<p class='note'>A parameter whose standard error exceeds half its "
+                      "value is not determined by these data: other values fit the curve as "
+                      "well.</p>")
     sections = [
         ("Summary", _plain_summary(g)),
         ("Cohort", f"<p>Subjects: {html.escape(subj)}. Protocol <b>"
@@ -559,7 +588,10 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
          "* P &lt; 0.05, ** P &lt; 0.01.</p>"),
         ("Peak head STHT per posture",
          sr._table_html(_peaks_table(g))
-         + "<p class='note'>Mean ± SD across subjects [95 % CI of the mean].</p>"),
+         + "<p class='note'>Mean ± SD across subjects [95 % CI of the mean]. 'At the band "
+           "edge': that many subjects' peaks lie at the lowest or highest tested frequency, "
+           "so their resonance may lie outside the band and the 'peak' is the largest value "
+           "measured, not a resonance.</p>"),
         ("Paired tests vs a0 (head)",
          sr._table_html(_tests_table(head_tests))
          + fig(figs["fig_reductions.png"],
@@ -585,8 +617,10 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
            "of each posture: * P &lt; 0.05, ** P &lt; 0.01. Full table in per_frequency.csv."
            "</p>"),
         ("Model comparison", sr._table_html(_model_table(g.model))
-         + "<p class='note'>Model peaks within the tested band; pp = percentage points "
-           "(measured − model reduction).</p>" + fit_html),
+         + "<p class='note'>Model peaks are taken within the tested band, as the measured "
+           "ones are: a model resonance at the band's edge means the model's own resonance "
+           "lies at or beyond it. pp = percentage points (measured − model reduction).</p>"
+         + fit_html),
         ("All paired tests (every estimator and location)",
          sr.details("Table (click to open)", sr._table_html(_tests_table(g.tests)))),
     ]

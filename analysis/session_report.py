@@ -82,6 +82,8 @@ def sig(v: Any, digits: int = 4) -> str:
     if x == 0:
         return "0"
     out = f"{x:#.{digits}g}"  # '#' keeps trailing zeros: a column reads 1.200, 1.369
+    if "e" in out and abs(x) >= 1:  # 51780, not 5.178e+04
+        return f"{round(x, digits - 1 - math.floor(math.log10(abs(x)))):.0f}"
     if "e" in out:
         return f"{x:.{digits - 1}e}"
     return out.rstrip(".")

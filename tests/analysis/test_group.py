@@ -53,7 +53,7 @@ def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Pa
     rep = write_group_report(g, tmp_path)
     peaks = pd.read_csv(tmp_path / "subject_peaks.csv")
     assert list(peaks.columns) == ["subject", "posture", "estimator", "location", "peak",
-                                   "resonance_hz"]
+                                   "resonance_hz", "at_band_edge"]
     js = json.loads((tmp_path / "group_stats.json").read_text())
     first = js["tests"][0]
     for key in ("posture", "vs", "estimator", "location", "wilcoxon_p", "ttest_p", "cohen_dz"):
@@ -67,6 +67,9 @@ def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Pa
     assert "not significant" not in a1
     a3 = summary.split("<b>a3 waist back</b>")[1].split("</li>")[0]
     assert "not significant" in a3
+    # these curves rise to the top of the band: every peak is the band's edge, and it says so
+    assert "edge of the tested band in 6 of 6 subjects" in a1
+    assert "at the band edge in 6 of 6" in page
     for text in ("Wilcoxon", "Cohen", "Holm", "95 % CI", "Figure 2."):
         assert text in page, text
     assert list(rep.table.estimator.unique()) == ["study", "lock-in"]
@@ -104,3 +107,31 @@ def test_one_subject_is_not_a_cohort(cohort: list[Path]) -> None:
 def test_holm_against_hand_values() -> None:
     # Holm: sorted p (0.01, 0.02, 0.04) × (3, 2, 1) = (0.03, 0.04, 0.04), monotone.
     assert np.allclose(holm(np.array([0.04, 0.01, 0.02])), [0.04, 0.03, 0.04])
+
+
+def test_interior_peaks_are_not_called_band_edges(tmp_path: Path) -> None:
+    def peaked(seed: int):  # type: ignore[no-untyped-def]
+        level = 1.4 + 0.05 * seed
+
+        def transfer(post: str, f: float) -> complex:
+            return complex(level * FACTOR[post] * (1.0 - 0.05 * (f - 3.0) ** 2))
+        return transfer
+    paths = [str(write_session(tmp_path / f"S{s}.mcap", peaked(s), postures=("a0", "a1"),
+                               freqs=FREQS, fs=200.0, hold_s=4.0, subject=f"S{s}", seed=s))
+             for s in range(1, 4)]
+    g = analyze_group(paths, fit_model=False)
+    assert not g.subject_peaks.at_band_edge.any()
+    assert set(g.subject_peaks.resonance_hz) == {3.0}
+    page = write_group_report(g, tmp_path / "g").html.read_text()
+    assert "edge of the tested band in" not in page
+    assert "at the band edge in" not in page
+
+
+def test_fit_table_says_which_parameters_the_data_determine() -> None:
+    from analysis.group import _fit_table
+    t = _fit_table({"names": ["k40", "c24"], "values": [51780.0, 261.1],
+                    "stderr": [1300.0, 6000.0]})
+    assert list(t["determined by the data"]) == ["yes", "no"]
+    assert list(t["fitted value"]) == ["51780", "261.1"]
+    assert list(t["unit"]) == ["N/m", "N·s/m"]
+    assert list(t["relative error (%)"]) == ["3", "2298"]
