@@ -29,6 +29,9 @@ from numpy.typing import NDArray
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
 
+#: No read for longer than this and the delivered rate counts the silence too, ns.
+SILENT_AFTER_NS = 0.5e9
+
 
 def _lower_hull(x: FloatArray, y: FloatArray) -> list[int]:
     """Indices of the lower convex hull of points sorted by strictly increasing ``x``."""
@@ -107,17 +110,30 @@ class ClockModel:
     def delivered_hz(self, now_ns: int | None = None, over_s: float = 5.0) -> float:
         """Samples received per second over the last ``over_s`` up to ``now_ns``, Hz.
 
-        Counts what arrived, so it falls when frames are lost or the sensor goes silent.
+        Counts what arrived, so it falls when frames are lost or the sensor goes silent. The
+        samples received since the read at the window's start are divided by the span of
+        sample indices they cover and scaled by the fitted device rate: the rate of the
+        device less its drops, free of read-time jitter (dividing by host time is off by up
+        to a read's latency per window, about 1 % at 1.6 kHz in 50 ms reads). While the fit
+        disagrees with the host-time count by over 2 % (settling), or after a silence of more
+        than :data:`SILENT_AFTER_NS`, the host-time count (silence included) is reported.
         """
         if self._t0 is None or self._T.size < 2:
             return 0.0
-        T, C = self._T, self._C
-        now = float(T[-1]) if now_ns is None else max(float(now_ns - self._t0), float(T[-1]))
-        start = max(now - over_s * 1e9, float(T[0]))
-        if now - start < 0.1e9:
+        T, K, C = self._T, self._K, self._C
+        last = float(T[-1])
+        now = last if now_ns is None else max(float(now_ns - self._t0), last)
+        # the last read at or before the window's start (the first read if none is)
+        j = max(int(np.searchsorted(T, now - over_s * 1e9, side="right")) - 1, 0)
+        end = now if now - last > SILENT_AFTER_NS else last
+        if end - float(T[j]) < 0.1e9:
             return 0.0
-        j = int(np.searchsorted(T, start, side="right"))  # >= 1 since T[0] <= start
-        return float((C[-1] - C[j - 1]) / (now - start) * 1e9)
+        received = float(C[-1] - C[j])
+        counted = received / (end - float(T[j])) * 1e9
+        if end > last or K[-1] <= K[j]:
+            return counted
+        fitted = received / float(K[-1] - K[j]) * self.rate_hz
+        return fitted if abs(fitted / max(counted, 1e-9) - 1) <= 0.02 else counted
 
     def update(
         self, t_host_ns: Sequence[int] | IntArray, n_samples: Sequence[int] | IntArray

@@ -2,7 +2,9 @@
 one for tests. Each is fed the runner's status every tick and hands back commands; none blocks
 the runner, so commands act at the next tick (about 50 ms).
 
-Terminal commands, one per line (Enter):
+Terminal commands, one per line (Enter). On a terminal the keys are read one by one with
+echo off and the line being typed is shown inside the panel, so typing never tears the
+redrawn panel; piped input is read line by line.
 
     y / n          answer the question shown (start the trial, redo, override ...)
     p [reason]     pause          r            resume
@@ -12,12 +14,16 @@ Terminal commands, one per line (Enter):
 
 from __future__ import annotations
 
+import codecs
+import contextlib
+import os
 import queue
 import sys
+import termios
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import IO
+from typing import IO, Any
 
 from rich.console import Console, Group
 from rich.live import Live
@@ -115,7 +121,7 @@ class ScriptedOperator(AutoOperator):
 
 
 class TerminalOperator:
-    """The operator's view in the terminal (rich), with commands read from ``stdin`` lines on a
+    """The operator's view in the terminal (rich), with commands read from ``stdin`` on a
     background thread so that they act while a hold or rest counts down."""
 
     def __init__(self, console: Console | None = None, stdin: IO[str] | None = None) -> None:
@@ -125,20 +131,81 @@ class TerminalOperator:
         self._live = Live(console=self.console, refresh_per_second=4, transient=False)
         self._started = False
         self._thread = threading.Thread(target=self._read, daemon=True, name="operator-stdin")
+        self._lock = threading.Lock()
+        self._status: RunStatus | None = None
+        self._typed = ""  # the line being typed (terminal mode)
+        self._said = ""  # what became of the last line entered
+        self._tty_saved: list[Any] | None = None
 
     def _read(self) -> None:
+        if self._tty_saved is not None:
+            self._read_keys()
+            return
         for line in self._stdin:
-            cmd = parse_command(line)
-            if cmd is not None:
-                self._q.put(cmd)
+            self._enter(line)
+
+    def _read_keys(self) -> None:
+        """Key by key (echo off): Enter submits, Backspace and Ctrl-U edit."""
+        fd = self._stdin.fileno()
+        utf8 = codecs.getincrementaldecoder("utf-8")(errors="ignore")
+        while True:
+            try:
+                data = os.read(fd, 64)
+            except OSError:
+                return
+            if not data:
+                return
+            for ch in utf8.decode(data):
+                if ch in "\r\n":
+                    line, self._typed = self._typed, ""
+                    self._enter(line)
+                elif ch in "\x7f\x08":
+                    self._typed = self._typed[:-1]
+                elif ch == "\x15":
+                    self._typed = ""
+                elif ch.isprintable():
+                    self._typed += ch
+            self._redraw()
+
+    def _enter(self, line: str) -> None:
+        cmd = parse_command(line)
+        if cmd is not None:
+            self._q.put(cmd)
+            self._said = ""
+        elif line.strip():
+            self._said = f"unknown command {line.strip()!r}"
+        self._redraw()
+
+    def _redraw(self) -> None:
+        with self._lock:
+            if self._started and self._status is not None:
+                self._live.update(render(self._status, typed=self._typed, said=self._said))
 
     def update(self, status: RunStatus) -> None:
         """Redraw the panel."""
         if not self._started:
             self._started = True
+            self._quiet_terminal()
             self._thread.start()
             self._live.start()
-        self._live.update(render(status))
+        self._status = status
+        self._redraw()
+
+    def _quiet_terminal(self) -> None:
+        """On a terminal, turn off echo and line buffering (signals such as Ctrl-C stay on)."""
+        try:
+            fd = self._stdin.fileno()
+            if not os.isatty(fd):
+                return
+            saved = termios.tcgetattr(fd)
+        except (OSError, ValueError, termios.error):
+            return  # not a file descriptor (a StringIO in tests) or not a terminal
+        quiet = list(saved)
+        quiet[3] = int(saved[3]) & ~(termios.ECHO | termios.ICANON)
+        quiet[6] = list(saved[6])
+        quiet[6][termios.VMIN], quiet[6][termios.VTIME] = 1, 0
+        termios.tcsetattr(fd, termios.TCSADRAIN, quiet)
+        self._tty_saved = saved
 
     def commands(self) -> list[Command]:
         """Commands typed since the last call."""
@@ -150,13 +217,20 @@ class TerminalOperator:
                 return out
 
     def close(self) -> None:
-        """Stop drawing (the reader thread is a daemon and ends with the program)."""
+        """Stop drawing and give the terminal back as it was (the reader thread is a daemon
+        and ends with the program)."""
         if self._started:
-            self._live.stop()
+            with self._lock:
+                self._live.stop()
+        if self._tty_saved is not None:
+            with contextlib.suppress(OSError, termios.error):
+                termios.tcsetattr(self._stdin.fileno(), termios.TCSADRAIN, self._tty_saved)
+            self._tty_saved = None
 
 
-def render(st: RunStatus) -> Panel:
-    """The operator panel for ``st``."""
+def render(st: RunStatus, typed: str | None = None, said: str = "") -> Panel:
+    """The operator panel for ``st``; ``typed`` is the command line being typed (shown when
+    not None), ``said`` what became of the last one."""
     t = st.trial
     head = Text(f"{st.state.value.upper()}", style="bold cyan")
     if t is not None:
@@ -185,6 +259,10 @@ def render(st: RunStatus) -> Panel:
         lines.append(tab)
     for m in st.messages:
         lines.append(Text(m, style="dim"))
+    if said:
+        lines.append(Text(said, style="red"))
     lines.append(Text("y/n answer · p pause · r resume · s <reason> skip · d redo · "
                       "n <text> note · a <reason> abort", style="dim"))
+    if typed is not None:
+        lines.append(Text(f"> {typed}▏", style="bold"))
     return Panel(Group(*lines), title="daq run")

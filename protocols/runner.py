@@ -239,7 +239,7 @@ class Runner:
             while self.state not in (S.DONE, S.ABORTED):
                 self.step()
         except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP turned into one by the CLI
-            self._abort(f"interrupted by {exc or 'Ctrl-C'}")
+            self._abort(f"interrupted by {str(exc) or 'Ctrl-C'}")
         finally:
             self.exciter.stop()
         flush = getattr(self.rig, "flush", None)

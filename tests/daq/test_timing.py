@@ -83,7 +83,10 @@ def test_no_false_drops_without_loss() -> None:
     model = ClockModel(1600.0)
     feed(model, t_host, n)
     assert model.suspected_drops == 0
-    assert model.delivered_hz() == pytest.approx(1600.0, rel=0.01)
+    # within 0.2 %: the rate an operator reads must not be off by a read's worth of samples
+    assert model.delivered_hz() == pytest.approx(1600.0, rel=0.002)
+    between_reads = int(t_host[-1]) + 20_000_000
+    assert model.delivered_hz(between_reads) == pytest.approx(1600.0, rel=0.002)
 
 
 def test_rate_far_below_configured_is_not_taken_for_drops() -> None:
@@ -92,7 +95,7 @@ def test_rate_far_below_configured_is_not_taken_for_drops() -> None:
     model = ClockModel(1600.0)
     feed(model, t_host, n)
     assert model.rate_hz == pytest.approx(200.0, rel=1e-3)
-    assert model.delivered_hz() == pytest.approx(200.0, rel=0.02)
+    assert model.delivered_hz() == pytest.approx(200.0, rel=0.005)
     assert model.suspected_drops == 0
 
 
@@ -109,6 +112,9 @@ def test_delivered_rate_falls_when_silent() -> None:
     model = ClockModel(1600.0)
     feed(model, t_host, n)
     assert model.delivered_hz(int(t_host[-1]) + 10_000_000_000) == 0.0
+    # silent for the second half of the 5 s window: about half the rate
+    assert model.delivered_hz(int(t_host[-1]) + 1_000_000_000, over_s=2.0) == pytest.approx(
+        800.0, rel=0.05)
     with pytest.raises(ValueError, match="positive"):
         ClockModel(0.0)
 
@@ -172,3 +178,14 @@ def test_a_silence_shows_as_a_gap_at_once() -> None:
     # counted in samples received after the silence, the gap comes within 0.5 s
     assert 40_000 <= big < 40_000 + 800
     assert np.all(gaps > 0)
+
+
+@pytest.mark.parametrize("poll_s", [0.02, 0.05, 0.1])
+def test_delivered_rate_is_not_biased_by_the_read_cadence(poll_s: float) -> None:
+    # the rig polls every 50 ms: dividing by host time would read about 1 % high or low
+    rate = 1600.0 * (1 - 25e-6)
+    t_host, n, _ = arrivals(rate, 12.0, poll_s=poll_s, seed=11)
+    model = ClockModel(1600.0)
+    feed(model, t_host, n)
+    for now in (int(t_host[-1]), int(t_host[-1]) + int(poll_s * 0.9e9)):
+        assert model.delivered_hz(now) == pytest.approx(rate, rel=5e-4)

@@ -14,7 +14,7 @@ from daq.session import open_session
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_signal_mid_run_leaves_a_complete_file(tmp_path: Path, sig: signal.Signals) -> None:
     out = tmp_path / "s.mcap"
     proc = subprocess.Popen(
@@ -26,8 +26,10 @@ def test_signal_mid_run_leaves_a_complete_file(tmp_path: Path, sig: signal.Signa
         if "completed" in line:
             break
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    out_text, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
+    said = "Ctrl-C" if sig == signal.SIGINT else sig.name
+    assert f"aborted: interrupted by {said};" in out_text, out_text
     session = open_session(out)
     assert not session.truncated
     kinds = [e.kind for e in session.events]

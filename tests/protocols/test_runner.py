@@ -351,3 +351,45 @@ def test_terminal_operator_reads_commands_from_lines() -> None:
     out = console.file.getvalue()  # type: ignore[attr-defined]
     assert "HOLDING" in out
     assert "Redo? (y/n)" in out
+
+
+def test_terminal_operator_on_a_real_terminal_edits_keys_without_echo() -> None:
+    """On a pty: echo is off while the panel runs, keys edit the line shown in the panel,
+    an unknown command is said so, and the terminal is given back as it was."""
+    import io
+    import os
+    import termios
+    import time
+
+    from rich.console import Console
+
+    from protocols.operator import TerminalOperator
+
+    master, slave = os.openpty()
+    tty_in = os.fdopen(slave, "r", closefd=True)
+    try:
+        before = termios.tcgetattr(slave)
+        console = Console(file=io.StringIO(), width=100, force_terminal=True)
+        op = TerminalOperator(console, tty_in)
+        op.update(RunStatus(state=State.HOLDING, total=4, countdown_s=12.0))
+        assert not termios.tcgetattr(slave)[3] & termios.ECHO
+        os.write(master, b"s too painfX\x7ful\r")  # a typo mended with Backspace
+        os.write(master, b"bogus\r")
+        os.write(master, b"n belt loo")  # not yet entered
+        got: list[Command] = []
+        deadline = time.monotonic() + 5.0
+        out = ""
+        while time.monotonic() < deadline:
+            got += op.commands()
+            out = console.file.getvalue()  # type: ignore[attr-defined]
+            if got and "> n belt loo" in out:
+                break
+            time.sleep(0.01)
+        assert got == [Command("skip", "too painful")]
+        assert "unknown command 'bogus'" in out
+        assert "> n belt loo" in out
+        op.close()
+        assert termios.tcgetattr(slave) == before
+    finally:
+        tty_in.close()
+        os.close(master)
