@@ -31,6 +31,7 @@ import typer
 from numpy.typing import NDArray
 
 from daq.live import Dashboard, Estimator, ModelCurves, SinkSpec, open_sinks
+from daq.live.dashboard import archive_recording
 from daq.live.sinks import parse_grpc_url
 
 LiveFlag = Annotated[bool, typer.Option(
@@ -139,11 +140,20 @@ def open_dashboard(
         echo(f"warning: {msg}")
     if not opened.sinks:
         return None
+    viewers = [s for s in opened.sinks if s is not opened.file_sink]
     try:
-        rec = rr.RecordingStream(application_id)
-        rec.set_sinks(*opened.sinks)
-        if recording_name:
-            rec.send_recording_name(recording_name)
+        # Viewers get small batches (a smooth scrolling plot); the file its own stream of the
+        # same recording in large chunks, which keeps it several times smaller.
+        rec = rr.RecordingStream(application_id) if viewers else None
+        archive = None
+        if opened.file_sink is not None:
+            archive = archive_recording(
+                application_id, rec.get_recording_id() if rec is not None else None)
+        for stream, sinks in ((rec, viewers), (archive, [opened.file_sink])):
+            if stream is not None:
+                stream.set_sinks(*sinks)
+                if recording_name:
+                    stream.send_recording_name(recording_name)
     except Exception as exc:  # the session must start even if rerun cannot
         echo(f"warning: live dashboard not started: {exc}")
         opened.close()
@@ -152,6 +162,7 @@ def open_dashboard(
         echo(f"live web viewer: {opened.web_url}")
     dash = Dashboard(
         rec,
+        archive=archive,
         estimate=estimate if estimate is not None else lockin_estimator(),
         model_curves=curves if curves is not None else nominal_model_curves(postures),
         postures=postures,

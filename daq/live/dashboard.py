@@ -2,7 +2,15 @@
 
 It must never disturb the session: every rerun call is guarded, the first failure is warned
 about once, and ``__call__`` never raises. What it logs is decimated (about 200 Hz a sensor,
-sent in ~100 ms batches) so a 3-hour session costs little CPU and bounded viewer memory.
+sent to a viewer in ~100 ms batches) so a 3-hour session costs little CPU and bounded viewer
+memory.
+
+A saved .rrd is written by its own recording stream of the same recording, the *archive*: it
+gets the same rows in few, large chunks, because every chunk costs 0.6-1.4 kB in the file (its
+Arrow schema and Rerun metadata, LZ4-compressed, and its footer entry) whatever its size. At the
+viewer's pace (a chunk per ~0.1 s and sensor, one per row of each ~1 Hz entity) the file grew
+~80 kB/s in real time, three quarters of it that overhead; now ~20 kB/s, nearly all of it the
+~800 samples/s themselves (~23 B each once compressed: row id, time and float64 value).
 """
 
 from __future__ import annotations
@@ -41,6 +49,21 @@ _PHASE_NAMES = {
 #: half the bar spacing between measured locations and the model at one frequency, Hz
 _BAR_OFFSET_HZ = 0.12
 
+#: span of one acceleration chunk sent to the archive (the .rrd file), s
+ARCHIVE_BATCH_S = 10.0
+#: the archive's batcher flushes the other (~1 Hz) entities this often, s of wall time
+ARCHIVE_FLUSH_TICK_S = 20.0
+#: unchanged markdown (health table, trial card) is logged again after this long, s
+TEXT_REFRESH_S = 30.0
+
+
+def archive_recording(application_id: str, recording_id: str | None = None) -> rr.RecordingStream:
+    """A recording stream for the archive (.rrd file): rows batched into few, large chunks."""
+    return rr.RecordingStream(
+        application_id, recording_id=recording_id,
+        batcher_config=rr.ChunkBatcherConfig(flush_tick=ARCHIVE_FLUSH_TICK_S),
+    )
+
 
 @dataclass
 class _Sensor:
@@ -50,10 +73,19 @@ class _Sensor:
     gravity: NDArray[np.float64] | None = None
     carry_t: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
     carry_a: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 3)))
-    out_t: list[NDArray[np.float64]] = field(default_factory=list)
-    out_v: list[NDArray[np.float64]] = field(default_factory=list)
     hold_t: list[NDArray[np.float64]] = field(default_factory=list)
     hold_v: list[NDArray[np.float64]] = field(default_factory=list)
+
+
+@dataclass
+class _Lane:
+    """One recording stream logged to, with its own span of an acceleration batch, s."""
+
+    rec: rr.RecordingStream
+    batch_s: float
+    #: placement -> decimated (times, values) not sent yet
+    out_t: dict[str, list[NDArray[np.float64]]] = field(default_factory=dict)
+    out_v: dict[str, list[NDArray[np.float64]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -69,17 +101,22 @@ class DashboardStats:
 
 
 class Dashboard:
-    """Bus subscriber logging a session to a ``rr.RecordingStream`` (sinks already set).
+    """Bus subscriber logging a session to one or two ``rr.RecordingStream`` (sinks set).
 
-    ``decimate_to_hz`` is the logged rate per sensor, Hz; ``batch_s`` the span of one
-    ``send_columns`` call, s; ``gravity_tau_s`` the time constant of the running gravity
+    ``recording`` streams to the viewers, ``archive`` (see ``archive_recording``) to an .rrd
+    file; either may be None, not both. Both get every entity; they differ only in how the
+    acceleration is batched. ``decimate_to_hz`` is the logged rate per sensor, Hz; ``batch_s``
+    the span of one ``send_columns`` call to ``recording``, s, and ``archive_batch_s`` to
+    ``archive``; ``gravity_tau_s`` the time constant of the running gravity
     estimate that defines "vertical", s; ``estimate_every_s`` the live STHT update period, s.
     """
 
     def __init__(
         self,
-        recording: rr.RecordingStream,
+        recording: rr.RecordingStream | None = None,
         *,
+        archive: rr.RecordingStream | None = None,
+        archive_batch_s: float = ARCHIVE_BATCH_S,
         estimate: Estimator | None = None,
         model_curves: ModelCurves | None = None,
         postures: Sequence[str] = (),
@@ -92,7 +129,13 @@ class Dashboard:
         viewer_lost: Callable[[], str | None] | None = None,
         stop_when_lost: bool = False,
     ) -> None:
-        self.rec = recording
+        if recording is None and archive is None:
+            raise ValueError("a dashboard needs a recording, an archive or both")
+        self._lanes = [_Lane(rec, span) for rec, span in ((recording, batch_s),
+                                                            (archive, archive_batch_s))
+                       if rec is not None]
+        #: the viewers' lane, dropped when a viewer is lost while the archive goes on
+        self._viewer_lane = self._lanes[0] if recording is not None else None
         self.estimate = estimate
         self.model_curves = dict(model_curves or {})
         self.decimate_to_hz = decimate_to_hz
@@ -123,6 +166,8 @@ class Dashboard:
         self._curves: dict[str, dict[str, dict[float, list[float]]]] = {}
         self._pending_hold: dict[str, complex] = {}
         self._health: dict[str, Health] = {}
+        #: entity path -> (the last text logged there, when, s)
+        self._texts: dict[str, tuple[str, float]] = {}
         self._guard(self._start)
 
     # -- guarded rerun access ---------------------------------------------------------
@@ -139,19 +184,40 @@ class Dashboard:
                 self.warnings.append(msg)
 
     def _start(self) -> None:
-        self.rec.send_blueprint(bp.live_blueprint(self._postures, window_s=self.window_s))
+        self._send_blueprint()
         for p in PLACEMENTS:
-            self.rec.log(bp.accel_path(p), rr.SeriesLines(names=f"{p} vertical"), static=True)
+            self._log(bp.accel_path(p), rr.SeriesLines(names=f"{p} vertical"), static=True)
         for head in bp.HEAD_PLACEMENTS:
-            self.rec.log(f"{bp.STHT_LIVE}/{head}", rr.SeriesLines(names=f"|{head}/seat|"),
-                         static=True)
-        self.rec.log(bp.TRIAL, rr.TextDocument("*Waiting for the first trial…*",
-                                               media_type="text/markdown"), static=False)
+            self._log(f"{bp.STHT_LIVE}/{head}", rr.SeriesLines(names=f"|{head}/seat|"),
+                      static=True)
+        self._log_text(bp.TRIAL, "*Waiting for the first trial…*")
         for posture in self._postures:
             self._log_curve(posture)
 
     def _at(self, t_s: float) -> None:
-        self.rec.set_time(bp.TIMELINE, duration=t_s)
+        for lane in self._lanes:
+            lane.rec.set_time(bp.TIMELINE, duration=t_s)
+
+    def _log(self, path: str, archetype: Any, *, static: bool = False) -> None:
+        for lane in self._lanes:
+            lane.rec.log(path, archetype, static=static)
+
+    def _log_text(self, path: str, text: str) -> None:
+        """A markdown document at ``path``, unless the same text was logged there lately.
+
+        Unchanged text is still logged every ``TEXT_REFRESH_S`` so that a viewer dropping its
+        oldest data (the memory limit) never drops the panel's only row.
+        """
+        last = self._texts.get(path)
+        if last is not None and last[0] == text and self._now_s - last[1] < TEXT_REFRESH_S:
+            return
+        self._texts[path] = (text, self._now_s)
+        self._log(path, rr.TextDocument(text, media_type="text/markdown"))
+
+    def _send_blueprint(self) -> None:
+        blueprint = bp.live_blueprint(self._postures, window_s=self.window_s)
+        for lane in self._lanes:
+            lane.rec.send_blueprint(blueprint)
 
     # -- the subscriber ---------------------------------------------------------------
 
@@ -176,18 +242,20 @@ class Dashboard:
             return
         self._closed = True
         if not self._stopped:
-            for placement in list(self._sensors):
-                self._guard(self._send, placement)
+            for lane in self._lanes:
+                for placement in list(lane.out_t):
+                    self._guard(self._send, lane, placement)
 
-            def _flush() -> None:
+            def _flush(rec: rr.RecordingStream) -> None:
                 try:
-                    self.rec.flush(timeout_sec=5.0)
+                    rec.flush(timeout_sec=5.0)
                 except Exception:
                     if not self._lost_warned:  # a lost viewer was already reported
                         raise
 
-            self._guard(_flush)
-            self._guard(self.rec.disconnect)
+            for lane in self._lanes:
+                self._guard(_flush, lane.rec)
+                self._guard(lane.rec.disconnect)
         if self._on_close is not None:
             self._guard(self._on_close)
 
@@ -228,36 +296,38 @@ class Dashboard:
         norm = float(np.linalg.norm(s.gravity))
         unit = s.gravity / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
         vert = (ad @ unit - 1.0) * G_M_S2
-        s.out_t.append(td)
-        s.out_v.append(vert)
+        self.stats.samples_out += int(td.shape[0])
+        for lane in self._lanes:
+            out_t = lane.out_t.setdefault(batch.placement, [])
+            out_t.append(td)
+            lane.out_v.setdefault(batch.placement, []).append(vert)
+            if out_t[-1][-1] - out_t[0][0] >= lane.batch_s:
+                self._guard(self._send, lane, batch.placement)
         if self._in_hold:
             in_hold = td >= self._hold_start_s
             s.hold_t.append(td[in_hold])
             s.hold_v.append(vert[in_hold])
         self._now_s = max(self._now_s, float(td[-1]))
-        if s.out_t[-1][-1] - s.out_t[0][0] >= self.batch_s:
-            self._guard(self._send, batch.placement)
         if self._in_hold and batch.placement == "seat" and \
                 self._now_s - self._last_estimate_s >= self.estimate_every_s:
             self._last_estimate_s = self._now_s
             self._guard(self._estimate_live)
             self._guard(self._log_trial_doc)
 
-    def _send(self, placement: str) -> None:
-        s = self._sensors[placement]
-        if not s.out_t:
+    def _send(self, lane: _Lane, placement: str) -> None:
+        out_t, out_v = lane.out_t.get(placement), lane.out_v.get(placement)
+        if not out_t or not out_v:
             return
-        t = np.concatenate(s.out_t)
-        v = np.concatenate(s.out_v)
-        s.out_t.clear()
-        s.out_v.clear()
-        self.rec.send_columns(
+        t = np.concatenate(out_t)
+        v = np.concatenate(out_v)
+        out_t.clear()
+        out_v.clear()
+        lane.rec.send_columns(
             bp.accel_path(placement),
             indexes=[rr.TimeColumn(bp.TIMELINE, duration=t)],
             columns=rr.Scalars.columns(scalars=v),
         )
         self.stats.sends += 1
-        self.stats.samples_out += int(t.shape[0])
 
     # -- STHT -------------------------------------------------------------------------
 
@@ -298,14 +368,14 @@ class Dashboard:
             return
         self._at(self._now_s)
         for head, h in self._live.items():
-            self.rec.log(f"{bp.STHT_LIVE}/{head}", rr.Scalars(abs(h)))
+            self._log(f"{bp.STHT_LIVE}/{head}", rr.Scalars(abs(h)))
 
     def _finish_hold(self, ev: Event) -> None:
         self._live = self._compute()
         self._pending_hold = dict(self._live)
         self._at(ev.t_ns * 1e-9)
         for head, h in self._live.items():
-            self.rec.log(f"{bp.STHT_TRIAL}/{head}", rr.Scalars(abs(h)))
+            self._log(f"{bp.STHT_TRIAL}/{head}", rr.Scalars(abs(h)))
 
     def _add_to_curve(self, ev: Event) -> None:
         if not self._pending_hold or ev.posture is None or ev.frequency_hz is None:
@@ -316,7 +386,7 @@ class Dashboard:
         self._pending_hold = {}
         if ev.posture not in self._postures:
             self._postures.append(ev.posture)
-            self.rec.send_blueprint(bp.live_blueprint(self._postures, window_s=self.window_s))
+            self._send_blueprint()
         self._log_curve(ev.posture)
 
     def _log_curve(self, posture: str) -> None:
@@ -337,15 +407,15 @@ class Dashboard:
             loc = measured.get(head, {})
             vals = np.array([np.mean(loc[x]) if x in loc else np.nan for x in freqs])
             if np.isfinite(vals).any():
-                self.rec.log(f"{bp.curve_path(posture)}/{head}",
-                             rr.BarChart(np.nan_to_num(vals), abscissa=f + offsets[i],
-                                         widths=[width] * len(freqs)), static=True)
+                self._log(f"{bp.curve_path(posture)}/{head}",
+                          rr.BarChart(np.nan_to_num(vals), abscissa=f + offsets[i],
+                                      widths=[width] * len(freqs)), static=True)
         if model is not None:
             mvals = np.interp(f, np.asarray(model[0], dtype=np.float64),
                               np.asarray(model[1], dtype=np.float64))
-            self.rec.log(f"{bp.curve_path(posture)}/model",
-                         rr.BarChart(mvals, abscissa=f + offsets[-1], widths=[width] * len(freqs),
-                                     color=(150, 150, 150)), static=True)
+            self._log(f"{bp.curve_path(posture)}/model",
+                      rr.BarChart(mvals, abscissa=f + offsets[-1], widths=[width] * len(freqs),
+                                  color=(150, 150, 150)), static=True)
 
     # -- events and health ------------------------------------------------------------
 
@@ -391,12 +461,12 @@ class Dashboard:
             words.append(f"— {ev.message}")
         warn = ev.kind in _WARN_KINDS or ev.outcome in ("aborted", "invalid")
         level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
-        self.rec.log(bp.EVENTS, rr.TextLog(" ".join(words), level=level))
+        self._log(bp.EVENTS, rr.TextLog(" ".join(words), level=level))
 
     def _log_phase(self, ev: Event) -> None:
         self._at(ev.t_ns * 1e-9)
         state = "rest" if ev.kind == "rest" else f"{_trial_label(ev)} {_PHASE_NAMES[ev.kind]}"
-        self.rec.log(bp.PHASE, rr.StateChange(state=state))
+        self._log(bp.PHASE, rr.StateChange(state=state))
 
     def _log_trial_doc(self) -> None:
         ev = self._trial
@@ -419,13 +489,13 @@ class Dashboard:
         lines.append("")
         lines.append(f"trial `{ev.trial_id}`")
         self._at(self._now_s)
-        self.rec.log(bp.TRIAL, rr.TextDocument("\n".join(lines), media_type="text/markdown"))
+        self._log_text(bp.TRIAL, "\n".join(lines))
 
     def _log_exposure(self, ev: Event) -> None:
         self._at(ev.t_ns * 1e-9)
         for key, value in (ev.extra or {}).items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
-                self.rec.log(f"{bp.EXPOSURE}/{key}", rr.Scalars(float(value)))
+                self._log(f"{bp.EXPOSURE}/{key}", rr.Scalars(float(value)))
 
     def _check_viewer(self) -> None:
         msg = self._viewer_lost() if self._viewer_lost is not None else None
@@ -436,11 +506,24 @@ class Dashboard:
             # Nothing else to write to: stop rather than buffer for a viewer that is gone.
             msg += "; live dashboard stopped, the session goes on"
             self._stopped = True
-            self._guard(self.rec.disconnect)
+            for lane in self._lanes:
+                self._guard(lane.rec.disconnect)
+        elif self._viewer_lane is not None and len(self._lanes) > 1:
+            # Stop sending to the viewers (their client would buffer without end); the
+            # archive has its own stream and keeps everything.
+            msg += "; live view stopped, the session and its .rrd file go on"
+            self._guard(self._viewer_lane.rec.disconnect)
+            self._lanes.remove(self._viewer_lane)
+            self._viewer_lane = None
         else:
             msg += "; the session and the live recording go on"
         log.warning(msg)
         self.warnings.append(msg)
+
+    @property
+    def viewing(self) -> bool:
+        """Whether the dashboard still streams to viewers."""
+        return self._viewer_lane is not None and not self._stopped
 
     def _on_health(self, h: Health) -> None:
         self._check_viewer()
@@ -456,10 +539,10 @@ class Dashboard:
     def _log_health(self, h: Health) -> None:
         self._at(h.t_ns * 1e-9)
         base = f"{bp.HEALTH}/{h.placement}"
-        self.rec.log(f"{base}/delivered_hz", rr.Scalars(h.delivered_hz))
-        self.rec.log(f"{base}/drops", rr.Scalars(float(h.suspected_drops)))
+        self._log(f"{base}/delivered_hz", rr.Scalars(h.delivered_hz))
+        self._log(f"{base}/drops", rr.Scalars(float(h.suspected_drops)))
         if h.battery_v is not None:
-            self.rec.log(f"{base}/battery_v", rr.Scalars(h.battery_v))
+            self._log(f"{base}/battery_v", rr.Scalars(h.battery_v))
         rows = ["| sensor | link | rate (Hz) | drops | checksum err | battery (V) | note |",
                 "|---|---|---|---|---|---|---|"]
         for p, x in sorted(self._health.items()):
@@ -467,8 +550,7 @@ class Dashboard:
             link = "ok" if x.connected else "**LOST**"
             rows.append(f"| {p} | {link} | {x.delivered_hz:.0f} / {x.configured_hz:.0f} | "
                         f"{x.suspected_drops} | {x.checksum_errors} | {batt} | {x.message} |")
-        self.rec.log(f"{bp.HEALTH}/summary",
-                     rr.TextDocument("\n".join(rows), media_type="text/markdown"))
+        self._log_text(f"{bp.HEALTH}/summary", "\n".join(rows))
 
 
 def _raise(exc: Exception) -> None:

@@ -60,6 +60,8 @@ class OpenedSinks:
     """The sinks that could be set up, the viewer processes started, and what went wrong."""
 
     sinks: list[Any] = field(default_factory=list)
+    #: the sink of ``sinks`` writing the .rrd file, if any (it gets its own, archive stream)
+    file_sink: Any | None = None
     processes: list[subprocess.Popen[bytes]] = field(default_factory=list)
     #: processes to stop when the session ends (the web server); a native viewer stays open
     owned: list[subprocess.Popen[bytes]] = field(default_factory=list)
@@ -228,7 +230,8 @@ def open_sinks(spec: SinkSpec) -> OpenedSinks:
     if spec.save_path is not None:
         try:
             spec.save_path.parent.mkdir(parents=True, exist_ok=True)
-            out.sinks.append(rr.FileSink(str(spec.save_path)))
+            out.file_sink = rr.FileSink(str(spec.save_path))
+            out.sinks.append(out.file_sink)
         except Exception as exc:  # rerun raises its own error types on a bad path
             out.warn(f"cannot write the live recording {spec.save_path}: {exc}")
     out.viewers_only = spec.save_path is None or len(out.sinks) == len(out.endpoints)

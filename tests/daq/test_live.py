@@ -18,6 +18,7 @@ import typer
 
 from daq.cli.live import LiveOptions, lockin_estimator, open_dashboard
 from daq.live import Dashboard
+from daq.live.dashboard import ARCHIVE_BATCH_S, TEXT_REFRESH_S, archive_recording
 from daq.stream import PLACEMENTS, Bus, Event, Health, SampleBatch, StreamItem
 
 G = 9.80665
@@ -261,6 +262,100 @@ def test_blueprint_sent_with_the_recording(saved: Saved) -> None:
             "/exposure", "/health/summary"} <= origins
 
 
+def accel_chunk_spans(path: Path) -> dict[str, list[float]]:
+    """placement -> the time span (s) of each /accel chunk in ``path``, in file order."""
+    spans: dict[str, list[float]] = {}
+    for chunk in rr.chunk.RrdReader(path).stream():
+        if chunk.entity_path.startswith("/accel/") and not chunk.is_static:
+            t = chunk.to_record_batch().column("time").cast(pa.int64()).to_numpy()
+            spans.setdefault(chunk.entity_path.split("/")[-1], []).append((t[-1] - t[0]) * 1e-9)
+    return spans
+
+
+def _save(path: Path, n_trials: int) -> tuple[int, float]:
+    """Bytes of the .rrd that ``--live-save`` writes for ``n_trials`` 13.5 s trials, data span s."""
+    items = list(synth_stream([SynthTrial("a0", 1.0 + 0.5 * i, 1, 1.2, 0.9)
+                               for i in range(n_trials)], hold_s=10.0))
+    dash = open_dashboard(LiveOptions(save=path), postures=["a0"], echo=lambda s: None)
+    assert dash is not None
+    for item in items:
+        dash(item)
+    dash.close()
+    assert dash.warnings == []
+    span_s = max(int(i.t_ns[-1]) for i in items if isinstance(i, SampleBatch)) * 1e-9
+    return path.stat().st_size, span_s
+
+
+def test_saved_rrd_grows_several_times_slower_than_at_the_viewers_pace(tmp_path: Path) -> None:
+    # Before the archive stream, this simulated minute wrote 51 kB/s (2.8 MB: one ~1.9 kB chunk
+    # per ~0.15 s batch and sensor, 60 % of it schema and metadata), 82 kB/s in real time.
+    size1, span1 = _save(tmp_path / "one.rrd", 1)
+    size4, span4 = _save(tmp_path / "four.rrd", 4)
+    assert span4 > 50
+    growth = (size4 - size1) / (span4 - span1)  # without the one-off blueprint and properties
+    assert growth < 24_000
+    assert size4 / span4 < 26_000
+    # ... and it still holds every decimated sample, not a thinner stream.
+    rrd = read_rrd(tmp_path / "four.rrd", "/accel/**")
+    for p in PLACEMENTS:
+        t, v = rrd.column(f"/accel/{p}", "Scalars:scalars")
+        assert len(t) > 0.95 * 200 * span4
+        assert np.all(np.diff(t) > 0)
+        assert np.isfinite(np.asarray(v, dtype=np.float64)).all()
+        spans = accel_chunk_spans(tmp_path / "four.rrd")[p]
+        assert len(spans) <= math.ceil(span4 / ARCHIVE_BATCH_S) + 1
+
+
+def test_viewer_keeps_small_batches_and_the_archive_gets_the_same_rows(tmp_path: Path) -> None:
+    view = rr.RecordingStream("wbv-test")
+    view.set_sinks(rr.FileSink(str(tmp_path / "v.rrd")))  # stands in for a viewer
+    arc = archive_recording("wbv-test", view.get_recording_id())
+    arc.set_sinks(rr.FileSink(str(tmp_path / "a.rrd")))
+    dash = Dashboard(view, archive=arc, estimate=lockin_estimator(), postures=["a0", "a1"])
+    for item in synth_stream(TRIALS):
+        dash(item)
+    dash.close()
+    assert dash.warnings == []
+    v_spans, a_spans = accel_chunk_spans(tmp_path / "v.rrd"), accel_chunk_spans(tmp_path / "a.rrd")
+    for p in PLACEMENTS:
+        assert max(v_spans[p]) < 0.25  # the scrolling plot moves in steps of ~0.15 s
+        assert len(v_spans[p]) > 100
+        assert max(a_spans[p]) > ARCHIVE_BATCH_S - 0.5  # the file: few, large chunks
+        assert len(a_spans[p]) <= 3
+    v, a = read_rrd(tmp_path / "v.rrd"), read_rrd(tmp_path / "a.rrd")
+    for entity, component in [*((f"/accel/{p}", "Scalars:scalars") for p in PLACEMENTS),
+                              ("/events", "TextLog:text"), ("/trial/current", "TextDocument:text"),
+                              ("/stht/trial/forehead", "Scalars:scalars"),
+                              ("/health/summary", "TextDocument:text")]:
+        tv, xv = v.column(entity, component)
+        ta, xa = a.column(entity, component)
+        assert tv.tolist() == ta.tolist()
+        assert xv == xa
+    ids = {e.recording_id for path in ("v.rrd", "a.rrd")
+           for e in rr.chunk.RrdReader(tmp_path / path).recordings()}
+    assert ids == {view.get_recording_id()}  # one recording: a viewer merges the two
+    assert blueprint_origins(tmp_path / "a.rrd") == blueprint_origins(tmp_path / "v.rrd")
+
+
+def test_unchanged_text_is_not_logged_again_every_second(tmp_path: Path) -> None:
+    rec = rr.RecordingStream("wbv-test")
+    rec.set_sinks(rr.FileSink(str(tmp_path / "h.rrd")))
+    dash = Dashboard(rec)
+    for s in range(120):  # two minutes of health, all sensors steady
+        for p in PLACEMENTS:
+            dash(Health(p, s * 1_000_000_000, 1600.0, 1600.0, 1600 * s, 0, 0, 0, True))
+    dash.close()
+    t, summary = read_rrd(tmp_path / "h.rrd").column("/health/summary", "TextDocument:text")
+    # the table as each sensor first reports, then again every 30 s (so that a viewer at its
+    # memory limit, dropping its oldest data, still has a recent row to show)
+    assert 4 <= len(summary) <= 10
+    assert np.max(np.diff(t)) <= TEXT_REFRESH_S + 1.0  # + one health period
+    assert t[-1] >= 90.0
+    assert all(f"| {p} | ok | 1600 / 1600 |" in summary[-1] for p in PLACEMENTS)
+    _, rate = read_rrd(tmp_path / "h.rrd").column("/health/seat/delivered_hz", "Scalars:scalars")
+    assert len(rate) == 120  # the scalars are still logged each second
+
+
 def closed_port() -> int:
     """A 127.0.0.1 port nobody listens on (bound then released)."""
     with socket.socket() as s:
@@ -381,6 +476,31 @@ def test_web_viewer_served_on_localhost_only(tmp_path: Path) -> None:
         opened.close()
 
 
+def test_live_save_with_a_viewer_writes_the_file_on_its_own_stream(tmp_path: Path) -> None:
+    from daq.live.sinks import SinkSpec, grpc_url, open_sinks
+
+    grpc_port = closed_port()
+    server = open_sinks(SinkSpec(web=True, grpc_port=grpc_port, web_port=closed_port(),
+                                 memory_limit="64MiB"))
+    try:
+        assert server.warnings == []
+        said: list[str] = []
+        dash = open_dashboard(LiveOptions(connect=grpc_url("127.0.0.1", grpc_port),
+                                          save=tmp_path / "w.rrd"), echo=said.append)
+        assert dash is not None
+        assert said == []
+        for item in synth_stream(TRIALS[:1]):
+            dash(item)
+        dash.close()
+        assert dash.warnings == []
+    finally:
+        server.close()
+    spans = accel_chunk_spans(tmp_path / "w.rrd")
+    assert all(len(spans[p]) <= 3 for p in PLACEMENTS)  # archive batching, not the viewer's
+    _, vals = read_rrd(tmp_path / "w.rrd").column("/stht/trial/forehead", "Scalars:scalars")
+    assert vals == pytest.approx([TRIALS[0].gain_forehead], rel=0.01)
+
+
 def test_viewer_that_dies_mid_session_is_warned_once(tmp_path: Path) -> None:
     from daq.live.sinks import SinkSpec, open_sinks
 
@@ -412,6 +532,44 @@ def test_viewer_that_dies_mid_session_is_warned_once(tmp_path: Path) -> None:
         opened.close()
     _, texts = read_rrd(tmp_path / "d.rrd", "/events").column("/events", "TextLog:text")
     assert texts[-1] == "note — all done"  # the file sink kept everything
+
+
+def test_viewer_that_dies_beside_an_archive_is_dropped_and_the_file_keeps_all(
+        tmp_path: Path) -> None:
+    from daq.live.dashboard import archive_recording
+    from daq.live.sinks import SinkSpec, open_sinks
+
+    opened = open_sinks(SinkSpec(web=True, grpc_port=closed_port(), web_port=closed_port(),
+                                 save_path=tmp_path / "a.rrd", memory_limit="64MiB"))
+    try:
+        rec = rr.RecordingStream("wbv-test")
+        rec.set_sinks(*[s for s in opened.sinks if s is not opened.file_sink])
+        arc = archive_recording("wbv-test", rec.get_recording_id())
+        assert opened.file_sink is not None
+        arc.set_sinks(opened.file_sink)
+        dash = Dashboard(rec, archive=arc, on_close=opened.close,
+                         viewer_lost=lambda: opened.lost, stop_when_lost=opened.viewers_only)
+        opened.watch(period_s=0.05)
+        items = list(synth_stream(TRIALS))
+        half = len(items) // 2
+        for item in items[:half]:
+            dash(item)
+        assert dash.viewing
+        opened.owned[0].terminate()
+        deadline = time.monotonic() + 10.0
+        while opened.lost is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert opened.lost is not None
+        for item in items[half:]:
+            dash(item)
+        assert not dash.viewing  # no more sends to a viewer that is gone
+        dash.close()
+        assert len(dash.warnings) == 1
+        assert "live view stopped, the session and its .rrd file go on" in dash.warnings[0]
+    finally:
+        opened.close()
+    _, texts = read_rrd(tmp_path / "a.rrd", "/events").column("/events", "TextLog:text")
+    assert texts[-1] == "note — all done"  # the archive kept everything
 
 
 def test_lost_viewer_with_nothing_else_to_write_stops_the_dashboard() -> None:
