@@ -288,7 +288,7 @@ def _ci95(x: np.ndarray) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
-def fig_group_curves(g: GroupAnalysis) -> bytes:
+def fig_group_curves(g: GroupAnalysis) -> sr.Rendered:
     """Cohort mean ± SD head curves per posture (lock-in and the study's ratio of maxima)."""
     mc = g.mean_curves()
     fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.4), sharey=True)
@@ -309,10 +309,10 @@ def fig_group_curves(g: GroupAnalysis) -> bytes:
     fig.suptitle(f"Head STHT per posture, mean ± SD across {g.n_subjects} subjects",
                  fontsize=10, fontweight="bold")
     fig.tight_layout()
-    return sr._png(fig)
+    return sr._render(fig)
 
 
-def fig_reductions(g: GroupAnalysis) -> bytes:
+def fig_reductions(g: GroupAnalysis) -> sr.Rendered:
     """Mean peak reduction vs a0 with 95 % CI per posture, study estimator beside lock-in."""
     t = g.tests[g.tests.location == "head"]
     posts = sorted(set(t.posture))
@@ -346,7 +346,7 @@ def fig_reductions(g: GroupAnalysis) -> bytes:
                  fontsize=9.5, fontweight="bold")
     ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
-    return sr._png(fig)
+    return sr._render(fig)
 
 
 @dataclass
@@ -549,10 +549,9 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
         "pearson": g.pearson, "model": g.model.to_dict(orient="records"), "fit": g.fit})
     files[1].write_text(json.dumps(stats_json, indent=2))
     g.per_frequency.to_csv(files[2], index=False)
-    figs = {"fig_group_curves.png": fig_group_curves(g), "fig_reductions.png": fig_reductions(g)}
-    for name, png in figs.items():
-        (out / name).write_bytes(png)
-        files.append(out / name)
+    figs = {"fig_group_curves": fig_group_curves(g), "fig_reductions": fig_reductions(g)}
+    for stem, rendered in figs.items():
+        files += rendered.write(out, stem)
     table = summary_table(g)
     fig = sr.Figures()
     links = "".join(f"<li><a href='{html.escape(h)}'>{html.escape(s)}</a></li>"
@@ -594,13 +593,13 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
            "measured, not a resonance.</p>"),
         ("Paired tests vs a0 (head)",
          sr._table_html(_tests_table(head_tests))
-         + fig(figs["fig_reductions.png"],
+         + fig(figs["fig_reductions"],
                "Mean peak reduction of head STHT vs a0 across subjects, error bars the 95 % "
                "confidence interval of the mean (t distribution). Solid bars: lock-in; hatched: "
                "the study's ratio of maxima. Markers: the model's reduction with nominal "
                "parameters (—) and with parameters fitted to the cohort (×).")),
         ("Mean curves",
-         fig(figs["fig_group_curves.png"],
+         fig(figs["fig_group_curves"],
              f"Head STHT per posture, mean ± 1 SD across the {g.n_subjects} subjects "
              "(each subject's repeats averaged first). Left: lock-in; right: the study's ratio "
              "of maxima.")),

@@ -160,11 +160,29 @@ def model_curves(an: SessionAnalysis, f_lo: float, f_hi: float) -> ModelCurves:
     return mc
 
 
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
+@dataclass(frozen=True)
+class Rendered:
+    """A figure as PNG (embedded in the report) and as PDF (vector, for a paper)."""
+
+    png: bytes
+    pdf: bytes
+
+    def write(self, out: Path, stem: str) -> list[Path]:
+        """``stem.png`` and ``stem.pdf`` in ``out``; returns their paths."""
+        paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
+        paths[0].write_bytes(self.png)
+        paths[1].write_bytes(self.pdf)
+        return paths
+
+
+def _render(fig: Any) -> Rendered:
+    out = {}
+    for fmt in ("png", "pdf"):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, bbox_inches="tight")
+        out[fmt] = buf.getvalue()
     plt.close(fig)
-    return buf.getvalue()
+    return Rendered(**out)
 
 
 def _grid(n: int) -> tuple[Any, list[Any]]:
@@ -191,7 +209,7 @@ def _band(ax: Any) -> None:
     ax.set_ylabel(YLABEL)
 
 
-def fig_locations(an: SessionAnalysis, curves: pd.DataFrame) -> bytes:
+def fig_locations(an: SessionAnalysis, curves: pd.DataFrame) -> Rendered:
     """Forehead, back of head and head (lock-in, mean ± SD of repeats) per posture."""
     posts = an.postures()
     fig, axes = _grid(len(posts))
@@ -213,10 +231,10 @@ def fig_locations(an: SessionAnalysis, curves: pd.DataFrame) -> bytes:
     _suptitle(fig, f"Subject {an.subject}: seat-to-head transmissibility at forehead, "
                    "back of head and their mean")
     fig.tight_layout()
-    return _png(fig)
+    return _render(fig)
 
 
-def fig_postures(an: SessionAnalysis, curves: pd.DataFrame) -> bytes:
+def fig_postures(an: SessionAnalysis, curves: pd.DataFrame) -> Rendered:
     """Mean head curves of all postures, lock-in and the study's ratio of maxima side by side."""
     fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.4), sharey=True)
     for ax, est in zip(axes, ("lockin", "peak_ratio"), strict=True):
@@ -234,10 +252,10 @@ def fig_postures(an: SessionAnalysis, curves: pd.DataFrame) -> bytes:
     _suptitle(fig, f"Subject {an.subject}: head STHT (mean of forehead and back of head) "
                    "per posture")
     fig.tight_layout()
-    return _png(fig)
+    return _render(fig)
 
 
-def fig_model(an: SessionAnalysis, curves: pd.DataFrame, mc: ModelCurves) -> bytes:
+def fig_model(an: SessionAnalysis, curves: pd.DataFrame, mc: ModelCurves) -> Rendered:
     """Measured head STHT (lock-in and study) beside the model's curves, per posture."""
     posts = an.postures()
     fig, axes = _grid(len(posts))
@@ -259,10 +277,10 @@ def fig_model(an: SessionAnalysis, curves: pd.DataFrame, mc: ModelCurves) -> byt
     axes[0].legend(fontsize=6.5, loc="lower right")
     _suptitle(fig, f"Subject {an.subject}: measured head STHT vs the 4-DOF model")
     fig.tight_layout()
-    return _png(fig)
+    return _render(fig)
 
 
-def fig_bias(bias: pd.DataFrame) -> bytes:
+def fig_bias(bias: pd.DataFrame) -> Rendered:
     """The study's ratio-of-maxima bias relative to lock-in, per frequency and location."""
     fig, ax = plt.subplots(figsize=(5.2, 3.1))
     shades = {"forehead": "0.55", "backhead": "0.3", "head": "black"}
@@ -279,7 +297,7 @@ def fig_bias(bias: pd.DataFrame) -> bytes:
                  fontsize=9.5, fontweight="bold")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    return _png(fig)
+    return _render(fig)
 
 
 def exposure_frame(an: SessionAnalysis) -> pd.DataFrame:
@@ -302,7 +320,7 @@ def exposure_frame(an: SessionAnalysis) -> pd.DataFrame:
     return df
 
 
-def fig_exposure(an: SessionAnalysis, exp: pd.DataFrame) -> bytes:
+def fig_exposure(an: SessionAnalysis, exp: pd.DataFrame) -> Rendered:
     """Per-trial seat VDV (bars, posture colours) and cumulative VDV against the EU values."""
     fig, ax = plt.subplots(figsize=(7.6, 3.0))
     x = np.arange(1, len(exp) + 1)
@@ -327,7 +345,7 @@ def fig_exposure(an: SessionAnalysis, exp: pd.DataFrame) -> bytes:
                  fontsize=9.5, fontweight="bold")
     ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    return _png(fig)
+    return _render(fig)
 
 
 def _jsonable(x: Any) -> Any:
@@ -461,10 +479,10 @@ class Figures:
     def __init__(self) -> None:
         self.n = 0
 
-    def __call__(self, png: bytes, caption: str) -> str:
+    def __call__(self, figure: Rendered, caption: str) -> str:
         """``<figure>`` with the embedded PNG and "Figure N. caption"."""
         self.n += 1
-        return (f"<figure>{img(png, caption)}<figcaption><b>Figure {self.n}.</b> {caption}"
+        return (f"<figure>{img(figure.png, caption)}<figcaption><b>Figure {self.n}.</b> {caption}"
                 "</figcaption></figure>")
 
 
@@ -698,14 +716,13 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
     trials.to_csv(files[0], index=False)
     curves[curves.estimator.isin(["peak_ratio", "lockin", "h1"])].to_csv(files[1], index=False)
     files[2].write_text(json.dumps(summary, indent=2))
-    figs = {"fig_locations.png": fig_locations(an, curves),
-            "fig_postures.png": fig_postures(an, curves),
-            "fig_model.png": fig_model(an, curves, mc),
-            "fig_peak_ratio_bias.png": fig_bias(bias),
-            "fig_exposure.png": fig_exposure(an, exp)}
-    for name, png in figs.items():
-        (out / name).write_bytes(png)
-        files.append(out / name)
+    figs = {"fig_locations": fig_locations(an, curves),
+            "fig_postures": fig_postures(an, curves),
+            "fig_model": fig_model(an, curves, mc),
+            "fig_peak_ratio_bias": fig_bias(bias),
+            "fig_exposure": fig_exposure(an, exp)}
+    for stem, rendered in figs.items():
+        files += rendered.write(out, stem)
     table = summary_table(peaks)
     fig = Figures()
     rep_note = repeat_note(curves)
@@ -760,16 +777,16 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
            "model with nominal parameters, peak within the tested band; pp = percentage "
            "points.</p>"),
         ("STHT curves",
-         fig(figs["fig_postures.png"],
+         fig(figs["fig_postures"],
              "Head STHT (mean of forehead and back of head) against drive frequency for each "
              "posture. Left: lock-in estimate; right: the study's ratio of maxima. "
              + rep_note)
-         + fig(figs["fig_locations.png"],
+         + fig(figs["fig_locations"],
                "Forehead (dashed), back of head (dotted) and their mean (solid), lock-in "
                "estimate, one panel per posture; dash-dot grey: head, study's ratio of maxima. "
                + rep_note)),
         ("Measured vs model",
-         fig(figs["fig_model.png"],
+         fig(figs["fig_model"],
              "Measured head STHT (circles: lock-in, ± 1 SD of repeats; crosses: study's ratio "
              "of maxima) and the 4-DOF model: nominal parameters (grey)"
              + (", and the simulated subject's true parameters (dotted)"
@@ -781,7 +798,7 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
            "frequencies (mean, and the largest with its frequency). The forehead reads higher "
            "because the head nods about the neck.</p>"),
         ("Bias of the study's ratio of maxima",
-         fig(figs["fig_peak_ratio_bias.png"],
+         fig(figs["fig_peak_ratio_bias"],
              "Ratio of maxima divided by the lock-in estimate, minus one, per frequency and "
              "location; error bars ± 1 SD over trials. Noise on the seat maximum pulls the "
              "ratio toward 1 where the drive is weak (low frequencies); movement spikes and "
@@ -792,7 +809,7 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
          f", {verdict} (EU Directive 2002/44/EC: action value {VDV_ACTION}, limit "
          f"{VDV_LIMIT} m/s<sup>1.75</sup>). Over the analysed steady windows only: "
          f"{sig(total, 3)} m/s<sup>1.75</sup>. Rest periods carry no vibration.</p>"
-         + fig(figs["fig_exposure.png"],
+         + fig(figs["fig_exposure"],
                "Seat VDV of each trial (bars, posture colours; steady-window VDV scaled to the "
                "whole hold as T<sup>1/4</sup>) and the cumulative VDV (Σ VDV<sup>4</sup>)"
                "<sup>1/4</sup> (line) against the EU action and limit values (dashed, shown "

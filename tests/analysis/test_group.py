@@ -51,6 +51,9 @@ def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Pa
     assert v["ttest_p"]["a3"] > 0.01
     assert v["reduction_ci_low"]["a1"] < 20 < v["reduction_ci_high"]["a1"]
     rep = write_group_report(g, tmp_path)
+    for name in ("fig_group_curves", "fig_reductions"):
+        assert (tmp_path / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+        assert (tmp_path / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
     peaks = pd.read_csv(tmp_path / "subject_peaks.csv")
     assert list(peaks.columns) == ["subject", "posture", "estimator", "location", "peak",
                                    "resonance_hz", "at_band_edge"]

@@ -83,9 +83,11 @@ def test_report_outputs(session_file: Path, tmp_path: Path) -> None:
     # numbers to a few significant figures, never a float's full repr
     assert not re.search(r"<td>[^<]*\d\.\d{5,}", html)
     assert rep.table["posture"].tolist() == ["a0", "a1"]
-    for name in ("fig_locations.png", "fig_postures.png", "fig_model.png",
-                 "fig_exposure.png"):
-        assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    for name in ("fig_locations", "fig_postures", "fig_model", "fig_exposure",
+                 "fig_peak_ratio_bias"):
+        assert (tmp_path / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+        assert (tmp_path / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"  # vector, for a paper
+        assert tmp_path / f"{name}.pdf" in rep.files
 
 
 def test_missing_seat_sensor_is_refused(tmp_path: Path) -> None:
