@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from analysis import published
 from analysis import session_report as sr
 from analysis.trials import LOCATIONS, AnalysisError, SessionAnalysis, analyze_session, merge
 
@@ -447,6 +448,41 @@ def _per_frequency_matrix(pf: pd.DataFrame, est: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _published_html(g: GroupAnalysis) -> str:
+    """This cohort's results by the study's own method beside the published ones."""
+    sp = g.subject_peaks
+    sel = sp[(sp.location == "head") & (sp.estimator == "peak_ratio")]
+    t = g.tests[(g.tests.location == "head") & (g.tests.estimator == "peak_ratio")]
+    red = dict(zip(t.posture, t.mean_reduction_pct, strict=True))
+    rows = []
+    for post in sorted(set(published.PEAK_STHT) | set(sel.posture)):
+        x = sel[sel.posture == post]
+        rows.append({"posture": sr.posture_label(post),
+                     "published peak STHT": sr.sig(published.PEAK_STHT.get(post), 3),
+                     "this cohort's peak STHT": sr.sig(x.peak.mean(), 3) if len(x) else "–",
+                     "published reduction (%)": sr.fixed(published.REDUCTION_PCT.get(post), 0)
+                     if post in published.REDUCTION_PCT else "–",
+                     "this cohort's reduction (%)": sr.fixed(red[post]) if post in red
+                     else "–"})
+    a0 = sel[sel.posture == "a0"]
+    r = g.pearson.get("peak_ratio", {}).get("r", [])
+    off = [v for i, row in enumerate(r) for j, v in enumerate(row) if j > i and math.isfinite(v)]
+    words = [f"The published a0 curve peaked at {published.A0_PEAK_HZ:.1f} Hz"]
+    if len(a0):
+        words.append(f"this cohort's at {a0.resonance_hz.mean():.1f} Hz on average")
+    lo, hi = published.PEARSON_R
+    text = "; ".join(words) + f". Published Pearson r between posture curves {lo}–{hi}"
+    if off:
+        text += f"; this cohort's {min(off):.2f}–{max(off):.2f}"
+    simulated = all("simulation" in an.metadata for an in g.subjects.values())
+    sim_note = (" This cohort was simulated from the 4-DOF model, so its curves follow the "
+                "model, not the published subjects." if simulated else "")
+    return ("<p>The study's method (ratio of maxima, head) on this cohort beside the results "
+            f"the study published for its {published.SUBJECTS} subjects (its data are not "
+            f"public): for plausibility only, the cohorts and rigs differ.{sim_note}</p>"
+            + sr._table_html(pd.DataFrame(rows)) + f"<p>{html.escape(text)}.</p>")
+
+
 def _fit_table(fit: dict[str, Any]) -> pd.DataFrame:
     """Fitted parameters with their standard errors, and whether the data determine them."""
     from analysis.model.params import ModelParams
@@ -620,6 +656,7 @@ def write_group_report(g: GroupAnalysis, out_dir: str | Path,
            "ones are: a model resonance at the band's edge means the model's own resonance "
            "lies at or beyond it. pp = percentage points (measured − model reduction).</p>"
          + fit_html),
+        ("Beside the published study", _published_html(g)),
         ("All paired tests (every estimator and location)",
          sr.details("Table (click to open)", sr._table_html(_tests_table(g.tests)))),
     ]

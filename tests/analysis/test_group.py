@@ -73,6 +73,12 @@ def test_paired_tests_find_the_drawn_reductions(cohort: list[Path], tmp_path: Pa
     # these curves rise to the top of the band: every peak is the band's edge, and it says so
     assert "edge of the tested band in 6 of 6 subjects" in a1
     assert "at the band edge in 6 of 6" in page
+    # the published study's results stand beside this cohort's, by the study's own method
+    published = page.split("<h2>Beside the published study</h2>")[1].split("<h2>")[0]
+    study_a1 = g.tests[(g.tests.posture == "a1") & (g.tests.estimator == "peak_ratio")
+                       & (g.tests.location == "head")].mean_reduction_pct.iloc[0]
+    for text in ("3.45", "21", "2.0 Hz", "0.79–0.89", f"{study_a1:.1f}"):
+        assert text in published, text
     for text in ("Wilcoxon", "Cohen", "Holm", "95 % CI", "Figure 2."):
         assert text in page, text
     assert list(rep.table.estimator.unique()) == ["study", "lock-in"]
