@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import Annotated
 
 import numpy as np
 import pandas as pd
@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from analysis import model as m
+from daq.cli.errors import fail
 
 _SET = Annotated[
     list[str] | None,
@@ -45,22 +46,17 @@ class ObjectiveName(StrEnum):
     area = "area"
 
 
-def _fail(message: str) -> NoReturn:
-    typer.echo(f"Error: {message}", err=True)
-    raise typer.Exit(2)
-
-
 def _parameters(params_file: Path | None, sets: list[str] | None) -> m.ModelParams:
     try:
         base = m.load_params(params_file) if params_file else m.nominal_parameters()
         return base.replace(**m.parse_assignments(sets or []))
     except ValueError as exc:
-        _fail(str(exc))
+        raise fail(str(exc)) from None
 
 
 def _posture(name: str) -> str:
     if name not in m.POSTURES:
-        _fail(f"unknown posture {name!r}; expected one of {', '.join(m.POSTURES)}")
+        raise fail(f"unknown posture {name!r}; expected one of {', '.join(m.POSTURES)}")
     return name
 
 
@@ -176,11 +172,12 @@ def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     try:
         df = pd.read_csv(path)
     except (OSError, ValueError, UnicodeDecodeError) as exc:
-        _fail(f"cannot read curve {path}: {exc}")
+        raise fail(f"cannot read curve {path}: {exc}") from None
     f_col = next((c for c in ("frequency_hz", "freq_hz", "f_hz") if c in df.columns), None)
     m_col = next((c for c in ("magnitude", "stht", "transmissibility") if c in df.columns), None)
     if f_col is None or m_col is None:
-        _fail(f"{path}: need columns frequency_hz and magnitude (found {', '.join(df.columns)})")
+        raise fail(f"{path}: need columns frequency_hz and magnitude "
+                   f"(found {', '.join(df.columns)})")
     try:
         f = df[f_col].to_numpy(dtype=float)
         mag = df[m_col].to_numpy(dtype=float)
@@ -190,7 +187,7 @@ def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         elif "phase_deg" in df.columns:
             phase = np.deg2rad(df["phase_deg"].to_numpy(dtype=float))
     except ValueError:
-        _fail(f"{path}: non-numeric values in the curve")
+        raise fail(f"{path}: non-numeric values in the curve") from None
     return f, mag, phase
 
 
@@ -204,7 +201,7 @@ def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
                 raise ValueError
             out[name.strip()] = (float(lo), float(hi))
         except ValueError:
-            _fail(f"expected --bound NAME=LOW:HIGH, got {item!r}")
+            raise fail(f"expected --bound NAME=LOW:HIGH, got {item!r}") from None
     return out
 
 
@@ -250,7 +247,7 @@ def fit_cmd(
             posture=_posture(posture), initial=start,
         )  # fmt: skip
     except ValueError as exc:
-        _fail(str(exc))
+        raise fail(str(exc)) from None
     if fmt is TextJson.json:
         typer.echo(json.dumps(result.to_dict(), indent=2))
         return

@@ -50,6 +50,21 @@ def _progress(item: StreamItem) -> None:
         typer.echo(f"[{item.t_ns / 1e9:9.1f} s] {item.trial_id} {item.outcome}{reason}")
 
 
+def _check_rig_spec(spec: str) -> None:
+    """Check the rig file (or sim spec) without opening any sensor."""
+    from daq.cli.wiring import parse_sim_spec
+    from daq.rig import RigError, parse_rig_file
+
+    if parse_sim_spec(spec) is not False:
+        return
+    if spec == "sim" or spec.startswith("sim:"):
+        raise fail(f"--rig: {spec}: expected sim or sim:SEED with an integer SEED")
+    try:
+        parse_rig_file(spec)
+    except RigError as exc:
+        raise fail(f"--rig: {exc}") from None
+
+
 def _dry_run(plan: Any, fmt: str) -> None:
     if fmt == "json":
         typer.echo(plan.to_json())
@@ -132,6 +147,7 @@ def register(app: typer.Typer) -> None:
             plan = remaining(plan, done)
 
         if dry_run:
+            _check_rig_spec(rig)  # a rehearsal should catch a bad rig file too
             _dry_run(plan, fmt)
             return
 

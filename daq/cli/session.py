@@ -165,7 +165,11 @@ def _record(spec: str, out: Path, duration: float | None, fast: bool) -> None:
     except (OSError, ValueError, KeyError) as exc:
         raise fail(f"cannot open rig {spec!r}: {exc}") from None
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)  # as `daq run --out` does
         writer = SessionWriter(out)
+    except OSError as exc:
+        rig.close()
+        raise fail(f"cannot create {out}: {exc.strerror or exc}") from None
     except SessionWriteError as exc:
         rig.close()
         raise fail(str(exc)) from None

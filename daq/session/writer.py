@@ -103,10 +103,14 @@ class SessionWriter:
         self._safe_bytes = 0
         self._pending = False
         self._last_fsync = 0.0
-        try:
-            if self._owns_file:
+        if self._owns_file:
+            try:
                 self._file: IO[bytes] = open(os.fspath(path), "wb")  # type: ignore[arg-type]  # noqa: SIM115
-            else:
+            except OSError as exc:  # nothing recorded yet, so nothing to be readable
+                raise SessionWriteError(
+                    f"cannot create {self._name}: {exc.strerror or exc}") from exc
+        try:
+            if not self._owns_file:
                 self._file = path  # type: ignore[assignment]
             self._mcap = Writer(
                 self._file, chunk_size=CHUNK_SIZE_BYTES, compression=CompressionType.ZSTD

@@ -89,6 +89,13 @@ def test_injected_enospc_stops_cleanly_with_a_readable_file(tmp_path: Path) -> N
     assert got_s >= safe_s - BATCH / RATE_HZ
 
 
+def test_a_file_that_cannot_be_created_says_so(tmp_path: Path) -> None:
+    with pytest.raises(SessionWriteError) as err:
+        SessionWriter(tmp_path / "no-such-dir" / "s.mcap")
+    assert "cannot create" in str(err.value)
+    assert "readable" not in str(err.value)  # nothing was recorded, so nothing to promise
+
+
 def test_tiny_tmpfs_fills_up_cleanly(tmp_path: Path) -> None:
     mnt = tmp_path / "tiny"
     mnt.mkdir()

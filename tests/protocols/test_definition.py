@@ -197,6 +197,20 @@ def test_cli_bad_rig_file_exits_2(tmp_path: Path) -> None:
     assert "--fast needs the simulated rig" in res.output
 
 
+def test_cli_dry_run_checks_the_rig_file_without_opening_it(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[sensors.seat]\nurl = 12\n")
+    for spec in (str(rig), str(tmp_path / "missing.toml"), "sim:x"):
+        res = CliRunner().invoke(app, ["run", "demo", "--rig", spec, "--subject", "S01",
+                                       "--dry-run"])
+        assert res.exit_code == 2, res.output
+        assert res.output.startswith("error: --rig"), res.output
+    example = Path(__file__).resolve().parents[2] / "docs" / "rig.example.toml"
+    res = CliRunner().invoke(app, ["run", "demo", "--rig", str(example), "--subject", "S01",
+                                   "--dry-run"])
+    assert res.exit_code == 0, res.output  # serial ports that do not exist here: not opened
+
+
 def test_cli_dry_run_json() -> None:
     res = CliRunner().invoke(app, ["run", "demo", "--rig", "sim", "--subject", "S01",
                                    "--dry-run", "--format", "json"])
