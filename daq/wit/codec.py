@@ -18,7 +18,7 @@ the same frames; decisions that need bytes not yet received are carried to the n
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -59,6 +59,7 @@ _N_WORDS = 9  # int16 words after the two header bytes of a 20-byte packet
 _PITCH_LIMIT_RAW = int(units.PITCH_LIMIT_DEG / units.ANGLE_FULL_SCALE_DEG * units.RAW_FULL_SCALE)
 
 Framing = Literal["standard", "packet"]
+_T = TypeVar("_T", bound=np.generic)
 
 
 # --------------------------------------------------------------------------- encoders
@@ -185,7 +186,8 @@ class Frames:
 
     offset: NDArray[np.int64]  #: absolute stream offset of each frame's first byte
     type: NDArray[np.uint8]
-    words: NDArray[np.int16]  #: (N, 9) int16 payload words (standard frames use the first 4)
+    #: (N, 9) int16 payload words (standard frames use the first 4); row- or column-major
+    words: NDArray[np.int16]
     gyro_full_scale_dps: float = units.GYRO_FULL_SCALE_DPS_DEFAULT
 
     def __len__(self) -> int:
@@ -345,30 +347,35 @@ class Decoder:
 
     def _run(self, new: NDArray[np.uint8], final: bool) -> Decoded:
         buf = np.concatenate((self._carry, new)) if self._carry.size else new
-        sc = _scan(buf, final, self._prev_std)
-        starts, types, words, cut = sc.starts, sc.types, sc.words, sc.cut
+        sc = _scan(buf, final, self._prev_std, self._base)
+        types, words, cut = sc.types, sc.words, sc.cut
         if types.size:
             self._prev_std = bool(_FRAME_LEN[types[-1]] == STD_LEN)
         self.stats.checksum_errors += sc.checksum_errors
-        frames = Frames(starts + self._base, types, words, self.gyro_full_scale_dps)
-        counts = np.bincount(types, minlength=256)
+        frames = Frames(sc.offsets, types, words, self.gyro_full_scale_dps)
+        lattice = _acc_lattice(types)
+        counts = _type_counts(types, lattice[1] if lattice is not None else 0)
         self.stats.bytes_skipped += int(cut - int(counts @ _FRAME_LEN))
         by_type = self.stats.frames_by_type
         for t in np.flatnonzero(counts).tolist():
             by_type[t] = by_type.get(t, 0) + int(counts[t])
         self._carry = buf[cut:].copy()
         self._base += cut
+        del buf, sc  # a joined copy of the read, if any, is not needed for the samples
         has_replies = bool(counts[TYPE_REPLY] or counts[TYPE_REPLY_BLE])
         replies = self._replies(frames) if has_replies else []
-        return Decoded(frames, self._samples(types, words, counts), replies)
+        return Decoded(frames, self._samples(types, words, counts, lattice), replies)
 
     def _samples(
-        self, types: NDArray[np.uint8], w: NDArray[np.int16], counts: NDArray[np.int64]
+        self,
+        types: NDArray[np.uint8],
+        w: NDArray[np.int16],
+        counts: NDArray[np.int64],
+        lattice: tuple[int, int] | None,
     ) -> dict[str, NDArray[np.float32]]:
-        if not counts[TYPE_PACKET]:
-            lattice = _acc_lattice(types)
-            if lattice is not None:
-                return self._samples_periodic(w, types, *lattice)
+        """Sample rows of a feed; ``lattice``: ``_acc_lattice(types)``."""
+        if lattice is not None and not counts[TYPE_PACKET]:
+            return self._samples_periodic(w, types, *lattice)
         has_pkt = bool(counts[TYPE_PACKET])
         is_pkt = types == TYPE_PACKET
         is_acc = types == TYPE_ACC
@@ -419,8 +426,11 @@ class Decoder:
         n = int(types.shape[0])
         n_rows = (n - 1 - r0) // p + 1
         a = np.float32(units.ACC_FULL_SCALE_G / units.RAW_FULL_SCALE)
+        # The same arithmetic as ``_samples`` (float32 for acceleration, float64 rounded to
+        # float32 for the rest), written straight into the output columns.
         out: dict[str, NDArray[np.float32]] = {
-            name: w[r0::p, k].astype(np.float32) * a for k, name in enumerate(("ax", "ay", "az"))
+            name: np.multiply(w[r0::p, k], a, dtype=np.float32)
+            for k, name in enumerate(("ax", "ay", "az"))
         }
         g = self.gyro_full_scale_dps / units.RAW_FULL_SCALE
         d = units.ANGLE_FULL_SCALE_DEG / units.RAW_FULL_SCALE
@@ -444,11 +454,15 @@ class Decoder:
                 continue
             base = r0 - int(hits[0])  # source frame of row 0; below 0: from an earlier feed
             skip = 1 if base < 0 else 0
-            final = base + p * ((n - 1 - base) // p)  # the feed's latest source frame
+            # The feed's latest source frame, for the next feed: the last p frames hold every
+            # type of the feed, nearest last. (Not simply base + a multiple of p: a type may
+            # come more than once per period, and the feed may end between those frames.)
+            final = n - 1 - types[n - p :][::-1].tolist().index(own_type)
             for k, name in enumerate(names):
                 col = np.empty(n_rows, dtype=np.float32)
                 col[:skip] = last[k]
-                col[skip:] = w[base + skip * p :: p, col0 + k][: n_rows - skip] * scale
+                np.multiply(w[base + skip * p :: p, col0 + k][: n_rows - skip], scale,
+                            out=col[skip:])
                 out[name] = col
                 last[k] = float(w[final, col0 + k]) * scale
         return {k: out[k] for k in SAMPLE_UNITS if k in out}
@@ -467,6 +481,24 @@ class Decoder:
         return replies
 
 
+def _type_counts(types: NDArray[np.uint8], period: int) -> NDArray[np.int64]:
+    """Frames per TYPE byte (256 counts); ``period`` > 0: ``types`` repeat with it.
+
+    A long repeating sequence is counted from one period, another block by block: bincount
+    widens its input to intp, and a read-sized widened copy is a read's worth of pages.
+    """
+    if types.shape[0] <= _BLOCK:
+        return np.bincount(types, minlength=256)
+    if period:
+        reps, rest = divmod(int(types.shape[0]), period)
+        counts: NDArray[np.int64] = reps * np.bincount(types[:period], minlength=256)
+        return counts + np.bincount(types[:rest], minlength=256)
+    counts = np.zeros(256, dtype=np.int64)
+    for a in range(0, int(types.shape[0]), _BLOCK):
+        counts += np.bincount(types[a : a + _BLOCK], minlength=256)
+    return counts
+
+
 _MAX_PERIOD = 16  # frames per output tick that the periodic sample path looks for
 
 
@@ -483,7 +515,7 @@ def _acc_lattice(types: NDArray[np.uint8]) -> tuple[int, int] | None:
 
 @dataclass
 class _Scan:
-    starts: NDArray[np.int64]  #: sorted starts of the accepted frames
+    offsets: NDArray[np.int64]  #: sorted stream offsets of the accepted frames
     types: NDArray[np.uint8]  #: their TYPE bytes
     words: NDArray[np.int16]  #: (N, 9) payload words of the accepted frames
     cut: int  #: bytes from here on are undecided and go to the next feed
@@ -512,16 +544,18 @@ def _sum_byte(payload: NDArray[np.uint64], type_byte: NDArray[np.uint8]) -> NDAr
     """SUM byte of standard frames from their payloads (one uint64 each) and TYPE bytes."""
     # Add byte pairs into four 16-bit lanes (<= 510 each), then all lanes into the top lane
     # with one multiply: the sum of the eight payload bytes, without carries between lanes.
-    # In-place steps: fewer fresh temporaries (page faults cost as much as the arithmetic).
-    total = payload & _LANES8
-    odd = payload >> np.uint64(8)
+    # An aligned copy first (payload is often a strided view of the stream), then in-place
+    # steps: fewer fresh temporaries (page faults cost as much as the arithmetic).
+    total = payload.astype(np.uint64)
+    odd = total >> np.uint64(8)
+    total &= _LANES8
     odd &= _LANES8
     total += odd
     total *= _SUM16
     total >>= np.uint64(48)
-    total += type_byte
-    total += np.uint64(HEADER)
     out: NDArray[np.uint8] = total.astype(np.uint8)
+    out += type_byte  # the rest of the sum in uint8, which wraps like the SUM byte
+    out += np.uint8(HEADER)
     return out
 
 
@@ -559,17 +593,17 @@ class _Clusters:
     multi: NDArray[np.bool_]  #: over all valid candidates
 
     @classmethod
-    def find(cls, vs: NDArray[np.int64], es: NDArray[np.int64]) -> _Clusters | None:
-        """Clusters of the valid candidates starting at ``vs`` and ending at ``es``."""
+    def find(cls, vs: NDArray[np.int64], lens: NDArray[np.uint8]) -> _Clusters | None:
+        """Clusters of the valid candidates starting at ``vs``, ``lens`` bytes long."""
         # Any overlap shows between neighbours (if i overlaps j > i, so does i + 1), and a
         # frame spans at most PKT_LEN positions, so clusters lie within PKT_LEN candidates
         # of a neighbour overlap: the clean stretches between them are never looked at.
-        ov = np.flatnonzero(vs[1:] < es[:-1])
+        ov = _neighbour_overlaps(vs, lens)
         if not ov.size:
             return None
         win = (ov[:, None] + np.arange(-PKT_LEN, PKT_LEN + 2)).ravel()
         idx = np.unique(win[(win >= 0) & (win < vs.shape[0])])
-        runmax = np.maximum.accumulate(es[idx])
+        runmax = np.maximum.accumulate(vs[idx] + lens[idx])
         first = np.concatenate(([True], vs[idx[1:]] >= runmax[:-1]))
         in_multi = ~first
         in_multi[:-1] |= ~first[1:]
@@ -583,6 +617,22 @@ class _Clusters:
             return i
         k = int(np.searchsorted(self.idx, i))
         return int(self.idx[np.flatnonzero(self.first[: k + 1])[-1]])
+
+
+def _neighbour_overlaps(vs: NDArray[np.int64], lens: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """Indices i at which candidate i + 1 starts before candidate i ends.
+
+    Block by block: a read-sized temporary would grow the heap by a read's worth of fresh
+    pages, which cost more to fault in than the comparison itself.
+    """
+    last = int(vs.shape[0]) - 1  # the last candidate has no next one
+    parts = []
+    for a in range(0, last, _BLOCK):
+        b = min(a + _BLOCK, last)
+        parts.append(a + np.flatnonzero(vs[a + 1 : b + 1] - vs[a:b] < lens[a:b]))
+    if len(parts) < 2:
+        return parts[0] if parts else _NO_POS
+    return np.concatenate(parts)
 
 
 def _last_true_before(mask: NDArray[np.bool_], i: int) -> int:
@@ -599,26 +649,30 @@ def _last_true_before(mask: NDArray[np.bool_], i: int) -> int:
 
 _MIN_RUN = 8  # frames: a shorter lattice is not worth leaving the careful path for
 _WINDOW = 2048  # bytes of careful scanning before trying the lattice again
+_BLOCK = 16384  # frames per block of lattice checks: temporaries of <= 128 KiB
 
 
-def _is_type_of(t: NDArray[np.uint8], length: int) -> NDArray[np.bool_]:
-    """Whether each TYPE byte is a known type of frames ``length`` bytes long."""
-    if length == STD_LEN:
-        ok: NDArray[np.bool_] = ((t - np.uint8(TYPE_TIME)) <= TYPE_GSA - TYPE_TIME) | (
-            t == TYPE_REPLY
-        )
-        return ok
-    ok = (t == TYPE_PACKET) | (t == TYPE_REPLY_BLE)
-    return ok
+_NO_POS = np.zeros(0, dtype=np.int64)  # no positions (empty: nothing can write into it)
+
+
+# Whether the header and TYPE bytes, read as one little-endian uint16, open a frame of
+# the given length: one table look-up per frame instead of several comparisons.
+_HEAD_OK: dict[int, NDArray[np.bool_]] = {
+    ln: np.zeros(1 << 16, dtype=bool) for ln in (STD_LEN, PKT_LEN)
+}
+for _t in (*STANDARD_TYPES, *PACKET_TYPES):
+    _HEAD_OK[int(_FRAME_LEN[_t])][HEADER | _t << 8] = True
+del _t
 
 
 def _lattice_ok(buf: NDArray[np.uint8], pos: int, m: int, length: int) -> NDArray[np.bool_]:
     """Validity of the ``m`` back-to-back frames of ``length`` bytes from ``pos``.
 
-    Strided views of the rows, no gathers: this is the cost of a clean stream.
+    Strided views of the rows and a table look-up: this is the cost of a clean stream.
     """
     rows = buf[pos : pos + m * length].reshape(m, length)
-    ok: NDArray[np.bool_] = (rows[:, 0] == HEADER) & _is_type_of(rows[:, 1], length)
+    head = np.ndarray(shape=(m,), dtype="<u2", buffer=buf, offset=pos, strides=(length,))
+    ok: NDArray[np.bool_] = np.take(_HEAD_OK[length], head)
     if length == STD_LEN:
         payload: NDArray[np.uint64] = np.ndarray(
             shape=(m,), dtype="<u8", buffer=buf, offset=pos + 2, strides=(length,)
@@ -633,17 +687,32 @@ def _lattice_ok(buf: NDArray[np.uint8], pos: int, m: int, length: int) -> NDArra
     return ok
 
 
-def _lattice_run(buf: NDArray[np.uint8], pos: int, length: int) -> int:
-    """Number of valid back-to-back frames from ``pos``, checked in growing blocks."""
+def _lattice_run(buf: NDArray[np.uint8], pos: int, length: int) -> tuple[int, NDArray[np.int64]]:
+    """Number of valid back-to-back frames from ``pos``, and the 0x55 bytes inside them.
+
+    The second result holds the positions of every 0x55 byte within those frames except
+    their own headers: the only other places a candidate can start. Blocks grow from 256
+    frames (short runs stay cheap) to at most ``_BLOCK`` frames, so every temporary stays
+    small and cache-resident: fresh large arrays cost more in page faults than in compute.
+    """
     total, block = 0, 256
     avail = (int(buf.shape[0]) - pos) // length
+    inner: list[NDArray[np.int64]] = []
     while total < avail:
         m = min(block, avail - total)
-        ok = _lattice_ok(buf, pos + total * length, m, length)
-        if not ok.all():
-            return total + int(np.argmin(ok))
-        total, block = total + m, block * 4
-    return total
+        at = pos + total * length
+        ok = _lattice_ok(buf, at, m, length)
+        good = m if ok.all() else int(np.argmin(ok))
+        is_hdr = buf[at : at + good * length] == HEADER
+        is_hdr[::length] = False  # the lattice headers themselves, validated above
+        inner.append(np.flatnonzero(is_hdr) + at)
+        total += good
+        if good < m:
+            break
+        block = min(block * 4, _BLOCK)
+    if len(inner) < 2:
+        return total, inner[0] if inner else _NO_POS
+    return total, np.concatenate(inner)
 
 
 @dataclass
@@ -671,6 +740,37 @@ def _careful(buf: NDArray[np.uint8], hdr: NDArray[np.int64]) -> _Found:
     return _Found(cand[valid], clen[valid].astype(np.uint8), s[~sum_ok])
 
 
+def _with_lattice(inside: _Found, pos: int, run: int, length: int) -> _Found:
+    """``inside`` (valid candidates starting within the lattice frames, never on one of their
+    headers) merged in order with the ``run`` lattice frames of ``length`` bytes from ``pos``.
+    """
+    k = int(inside.starts.shape[0])
+    total = run + k
+    lens = np.full(total, length, dtype=np.uint8)
+    if not k:
+        return _Found(np.arange(pos, pos + run * length, length), lens, inside.bad_sum)
+    # Candidate j lands in slot j + (number of lattice frames starting before it).
+    slot = (inside.starts - pos) // length + 1 + np.arange(k)
+    lens[slot] = inside.lens
+
+    def value(j: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The start that belongs in slots ``j``: a candidate's own, or its lattice frame's."""
+        c = np.searchsorted(slot, j)  # candidates in slots before j
+        own = slot[np.minimum(c, k - 1)] == j
+        return np.where(own, inside.starts[np.minimum(c, k - 1)], pos + length * (j - c))
+
+    # Write the differences between neighbouring starts, then sum them up in place: one
+    # array, no lattice copy to insert into. Neighbouring lattice frames differ by
+    # ``length``; only the slots at and just after each candidate differ otherwise.
+    starts = np.full(total, length, dtype=np.int64)
+    starts[0] = pos  # slot 0 is the first lattice frame: candidates start after it
+    odd = np.union1d(slot, slot + 1)
+    odd = odd[odd < total]
+    starts[odd] = value(odd) - value(odd - 1)
+    np.cumsum(starts, out=starts)
+    return _Found(starts, lens, inside.bad_sum)
+
+
 def _find(buf: NDArray[np.uint8]) -> _Found:
     """Every valid complete candidate in ``buf``, found stretch by stretch.
 
@@ -684,21 +784,11 @@ def _find(buf: NDArray[np.uint8]) -> _Found:
     pos = 0
     while pos < n - 1:
         length = int(_FRAME_LEN[buf[pos + 1]]) if buf[pos] == HEADER else 0
-        run = _lattice_run(buf, pos, length) if length else 0
+        run, inner = _lattice_run(buf, pos, length) if length else (0, _NO_POS)
         if run >= _MIN_RUN:
             end = pos + run * length
-            is_hdr = buf[pos:end] == HEADER
-            is_hdr[::length] = False  # the lattice headers themselves are already validated
-            f = _careful(buf, pos + np.flatnonzero(is_hdr))
-            lattice = np.arange(pos, end, length, dtype=np.int64)
-            lens = np.full(run, length, dtype=np.uint8)
-            if f.starts.size:
-                at = np.searchsorted(lattice, f.starts)
-                f.lens = np.insert(lens, at, f.lens)
-                f.starts = np.insert(lattice, at, f.starts)
-            else:
-                f.starts, f.lens = lattice, lens
-            parts.append(f)
+            # The lattice headers themselves are already validated.
+            parts.append(_with_lattice(_careful(buf, inner), pos, run, length))
             pos = end
             continue
         end = min(n, pos + _WINDOW)
@@ -729,11 +819,12 @@ def _find(buf: NDArray[np.uint8]) -> _Found:
     )
 
 
-def _scan(buf: NDArray[np.uint8], final: bool, prev_std: bool | None) -> _Scan:
+def _scan(buf: NDArray[np.uint8], final: bool, prev_std: bool | None, base: int) -> _Scan:
     """Find and validate candidate frames in ``buf`` and pick the frames (see module doc).
 
-    The clean case (frames back to back, no valid candidates overlapping) costs a few
-    vectorised passes; the cluster rules run only on the few candidates around overlaps.
+    ``base`` is the stream offset of ``buf[0]``. The clean case (frames back to back, no
+    valid candidates overlapping) costs a few vectorised passes; the cluster rules run only
+    on the few candidates around overlaps.
     """
     buf = np.ascontiguousarray(buf)
     n = int(buf.shape[0])
@@ -749,16 +840,16 @@ def _scan(buf: NDArray[np.uint8], final: bool, prev_std: bool | None) -> _Scan:
         if short.size:
             cut = min(cut, int(short[0]))
     found = _find(buf)
-    vs, es = found.starts, found.starts + found.lens
+    vs = found.starts  # candidate i spans vs[i] .. vs[i] + found.lens[i]
 
-    cl = _Clusters.find(vs, es)
+    cl = _Clusters.find(vs, found.lens)
     if not final:
         while True:
             # An overlap with undecided bytes, or an anchor not yet known, must wait. Only
             # frames starting within PKT_LEN of the cut can reach it.
             lo = int(np.searchsorted(vs, cut - PKT_LEN))
             hi = int(np.searchsorted(vs, cut))
-            tail = es[lo:hi]
+            tail = vs[lo:hi] + found.lens[lo:hi]
             bad = tail > cut
             if cl is not None:
                 bad |= cl.multi[lo:hi] & (tail >= cut)
@@ -770,64 +861,98 @@ def _scan(buf: NDArray[np.uint8], final: bool, prev_std: bool | None) -> _Scan:
     starts, lens = vs[:n_live], found.lens[:n_live]
     if cl is not None:
         accepted = ~cl.multi[:n_live]
-        _resolve_clusters(vs, es, cl, n_live, n, final, prev_std, accepted)
-        starts, lens = starts[accepted], lens[accepted]
+        _resolve_clusters(vs, found.lens, cl, n_live, n, final, prev_std, accepted)
+        starts, lens = _compact(starts, accepted), _compact(lens, accepted)
+    bad_sum = found.bad_sum
+    del found, vs  # from here on only the accepted frames matter: free the rest early
 
-    words = _words(buf, starts, lens)
-    if _back_to_back(starts, lens):
+    lattice = _back_to_back(starts, lens)
+    words = _words(buf, starts, lens, lattice)
+    if lattice:
         s0 = int(starts[0]) + 1
         types = buf[s0 : s0 + starts.shape[0] * STD_LEN : STD_LEN].copy()
     else:
         types = buf[starts + 1]
 
-    bad_pos = found.bad_sum[found.bad_sum < cut]
+    bad_pos = bad_sum[bad_sum < cut]
     if bad_pos.size and starts.size:
         k = np.maximum(np.searchsorted(starts, bad_pos, side="right") - 1, 0)
         covered = (starts[k] <= bad_pos) & (bad_pos < starts[k] + lens[k])
         bad_pos = bad_pos[~covered]
-    return _Scan(starts.astype(np.int64, copy=False), types, words, cut, int(bad_pos.size))
+    # The arrays of ``_find`` belong to this scan alone, so the starts (a slice or a copy
+    # of them) can become the stream offsets in place: one large array fewer.
+    starts += base
+    return _Scan(starts, types, words, cut, int(bad_pos.size))
+
+
+_MAX_MOVES = 64  # dropped entries up to which _compact moves slices rather than gathering
+
+
+def _compact(a: NDArray[_T], keep: NDArray[np.bool_]) -> NDArray[_T]:
+    """``a[keep]``, moved down within ``a`` itself when only a few entries go.
+
+    ``a`` is spent afterwards. A read's candidates are typically all kept but a handful of
+    lookalikes inside payloads, so this spares a second copy of the read's largest array.
+    """
+    if a.shape[0] <= _BLOCK:
+        return a[keep]  # small: one gather is quicker, and no large copy to spare
+    drop = np.flatnonzero(~keep).tolist()
+    if len(drop) > _MAX_MOVES:
+        return a[keep]
+    if not drop:
+        return a
+    w = drop[0]  # entries before the first dropped one stay where they are
+    for lo, hi in zip(drop, [*drop[1:], int(a.shape[0])], strict=True):
+        # The stretch between two dropped entries slides down over the gap (numpy handles
+        # the overlap of the two slices).
+        a[w : w + hi - lo - 1] = a[lo + 1 : hi]
+        w += hi - lo - 1
+    return a[:w]
 
 
 def _back_to_back(starts: NDArray[np.int64], lens: NDArray[np.uint8]) -> bool:
     """Whether the accepted frames are two or more standard frames back to back."""
     n = int(starts.shape[0])
-    # Accepted frames never overlap, so 11 bytes apart on average means back to back.
-    return (
-        n > 1
-        and int(starts[-1] - starts[0]) == (n - 1) * STD_LEN
-        and bool((lens == STD_LEN).all())
-    )
+    # Accepted frames never overlap and are at least STD_LEN long, so frames (n - 1) * 11
+    # bytes apart from first to last are back to back, and all but the last are standard.
+    return n > 1 and int(starts[-1] - starts[0]) == (n - 1) * STD_LEN and int(lens[-1]) == STD_LEN
 
 
 def _words(
-    buf: NDArray[np.uint8], starts: NDArray[np.int64], lens: NDArray[np.uint8]
+    buf: NDArray[np.uint8], starts: NDArray[np.int64], lens: NDArray[np.uint8], lattice: bool
 ) -> NDArray[np.int16]:
-    """(N, 9) int16 payload words of the accepted frames (standard frames fill 4)."""
-    # 12 words per row so that a standard payload is one aligned uint64 store.
-    wbuf = np.zeros((starts.shape[0], 12), dtype=np.int16)
+    """(N, 9) int16 payload words of the accepted frames (standard frames fill 4).
+
+    ``lattice``: the frames are standard ones back to back (``_back_to_back``).
+    """
+    n = int(starts.shape[0])
+    if lattice:
+        # Column-major, so the five columns a standard frame leaves at zero are whole pages
+        # of a fresh zeroed allocation that nothing touches (page faults are the dearest
+        # part of a large read); the used ones are one strided copy from the stream.
+        col_major: NDArray[np.int16] = np.zeros((n, _N_WORDS), dtype=np.int16, order="F")
+        col_major[:, :4] = np.ndarray(
+            shape=(n, 4), dtype="<i2", buffer=buf, offset=int(starts[0]) + 2,
+            strides=(STD_LEN, 2),
+        )
+        return col_major
+    words: NDArray[np.int16] = np.zeros((n, _N_WORDS), dtype=np.int16)
+    # A standard payload (4 words) is one 8-byte store at the start of its 18-byte row.
+    dst = np.ndarray(shape=(n,), dtype="<u8", buffer=words, strides=(2 * _N_WORDS,))
     is_std = lens == STD_LEN
-    n_std = int(np.count_nonzero(is_std))
     payload = _strided(buf, "<u8", 2, STD_LEN)
-    dst = wbuf.view(np.uint64)[:, 0]
-    if n_std == starts.shape[0]:
-        if _back_to_back(starts, lens):
-            # One strided copy instead of a gather.
-            dst[:] = np.ndarray(shape=(n_std,), dtype="<u8", buffer=buf,
-                                offset=int(starts[0]) + 2, strides=(STD_LEN,))
-        else:
-            dst[:] = payload[starts].view(np.uint64)
+    if is_std.all():
+        dst[:] = payload[starts].view(np.uint64)
     else:
-        if n_std:
-            dst[is_std] = payload[starts[is_std]].view(np.uint64)
+        dst[is_std] = payload[starts[is_std]].view(np.uint64)
         rp = _strided(buf, f"V{PKT_LEN - 2}", 2, PKT_LEN)[starts[~is_std]]
-        wbuf[~is_std, :_N_WORDS] = rp.view("<i2").reshape(-1, _N_WORDS)
-    words: NDArray[np.int16] = wbuf[:, :_N_WORDS]
+        words[~is_std] = rp.view("<i2").reshape(-1, _N_WORDS)
     return words
 
 
 def _resolve_clusters(
     vs: NDArray[np.int64],
-    es: NDArray[np.int64],
+    lens: NDArray[np.uint8],
     cl: _Clusters,
     n_live: int,
     n: int,
@@ -846,11 +971,12 @@ def _resolve_clusters(
     idx_all = cl.idx[in_todo]
     if not idx_all.size:
         return
-    e = es[idx_all]
+    e = vs[idx_all] + lens[idx_all]
     k = np.minimum(np.searchsorted(vs, e), vs.shape[0] - 1)
     anchored = ((vs[k] == e) | (final & (e == n))).tolist()
-    checked = (e - vs[idx_all]) == STD_LEN
+    checked = lens[idx_all] == STD_LEN
     chk = dict(zip(idx_all.tolist(), checked.tolist(), strict=True))
+    end = dict(zip(idx_all.tolist(), e.tolist(), strict=True))
     cluster_of = np.cumsum(cl.first)[in_todo]
     last_cluster_pick = -1
     bounds = np.flatnonzero(np.diff(cluster_of)) + 1
@@ -859,7 +985,7 @@ def _resolve_clusters(
         idx = idx_all[sel_arr].tolist()
         # Picks of earlier clusters are <= last_cluster_pick, so seeing them is harmless.
         before = max(_last_true_before(accepted, idx[0]), last_cluster_pick)
-        framing = (int(es[before] - vs[before]) == STD_LEN) if before >= 0 else prev_std
+        framing = (int(lens[before]) == STD_LEN) if before >= 0 else prev_std
         score = {
             i: 4 * (chk[i] == framing) + 2 * anchored[m] + chk[i]
             for i, m in zip(idx, sel, strict=True)
@@ -868,11 +994,11 @@ def _resolve_clusters(
         for j, i in enumerate(idx):
             if vs[i] < claimed:
                 continue
-            rivals = [q for q in idx[j + 1 :] if vs[q] < es[i]]
+            rivals = [q for q in idx[j + 1 :] if vs[q] < end[i]]
             if any(score[q] > score[i] for q in rivals):
                 continue  # advance: a better frame starts inside this one
             accepted[i] = True
-            claimed = int(es[i])
+            claimed = end[i]
             last_cluster_pick = i
 
 

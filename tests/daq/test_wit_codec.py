@@ -359,3 +359,102 @@ def test_periodic_samples_equal_the_general_ones(
     assert s_fast.keys() == s_ref.keys()
     for k in s_ref:
         np.testing.assert_array_equal(s_fast[k], s_ref[k], err_msg=k)
+
+
+
+def _lookalike_stream(seed: int, pattern: list[int], ticks: int, damage: int) -> bytes:
+    """Like ``_tick_stream``, but intact frames whose payloads are full of header lookalikes
+    (55 61, 55 71, 55 51, 55 5F): valid candidates inside the lattice frames."""
+    rng = np.random.default_rng(seed)
+    words = np.array([0x6155, 0x7155, 0x5155, 0x5F55, 0x0000, 0x5500, 0x0155], dtype=np.int64)
+    raw = rng.choice(words, (ticks, len(pattern), 4)).astype(np.uint16).view(np.int16)
+    data = bytearray(
+        b"".join(frame_std(t, tuple(int(v) for v in raw[i, k]))
+                 for i in range(ticks) for k, t in enumerate(pattern))
+    )
+    for _ in range(damage):
+        at = int(rng.integers(0, len(data) + 1))
+        data[at:at] = bytes(rng.integers(0, 256, int(rng.integers(1, 30)), dtype=np.uint8))
+    return bytes(data)
+
+
+def _decode_everything(
+    chunks: list[bytes], block: int | None
+) -> tuple[Frames, dict[str, list[float]], list[codec.RegisterReply], codec.DecoderStats]:
+    """Everything a decoder reports for ``chunks``, with the fast paths at work in blocks of
+    ``block`` frames, or (``block=None``) all turned off: no lattice words, types, samples or
+    counts, no in-place compaction, and blocks of a handful of frames."""
+    dec = Decoder()
+    parts: list[Frames] = []
+    cols: dict[str, list[float]] = {}
+    replies: list[codec.RegisterReply] = []
+    with pytest.MonkeyPatch.context() as mp:
+        if block is None:
+            mp.setattr(codec, "_back_to_back", lambda starts, lens: False)
+            mp.setattr(codec, "_acc_lattice", lambda types: None)
+            mp.setattr(codec, "_MAX_MOVES", -1)
+            mp.setattr(codec, "_BLOCK", 5)
+        else:
+            mp.setattr(codec, "_BLOCK", block)
+        dec.expect_read(0x03)
+        for c in [*chunks, None]:
+            out = dec.feed(c) if c is not None else dec.flush()
+            parts.append(out.frames)
+            replies.extend(out.replies)
+            for k, v in out.samples.items():
+                cols.setdefault(k, []).extend(v.tolist())
+    return Frames.concat(parts), cols, replies, dec.stats
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.lists(st.sampled_from([0x51, 0x52, 0x53, 0x54, 0x59, 0x5F]), min_size=1, max_size=5),
+    st.integers(0, 300), st.integers(0, 4), st.booleans(),
+    st.lists(st.integers(0, 20000), max_size=5),
+    st.sampled_from([7, 64, codec._BLOCK]),
+)
+def test_fast_paths_equal_the_general_ones(
+    seed: int, pattern: list[int], ticks: int, damage: int, lookalikes: bool, cuts: list[int],
+    block: int,
+) -> None:
+    # Clean lattices (every fast path), damaged ones (some), lattices whose payloads hold
+    # valid lookalike candidates (clusters, compaction) and reads split anywhere.
+    make = _lookalike_stream if lookalikes else _tick_stream
+    data = make(seed, pattern, ticks, damage)
+    points = sorted({min(c, len(data)) for c in cuts})
+    chunks = [data[a:b] for a, b in zip([0, *points], [*points, len(data)], strict=True)]
+    f_fast, s_fast, r_fast, st_fast = _decode_everything(chunks, block)
+    f_ref, s_ref, r_ref, st_ref = _decode_everything(chunks, None)
+    assert _same(f_fast, f_ref)
+    assert s_fast.keys() == s_ref.keys()
+    for k in s_ref:
+        np.testing.assert_array_equal(s_fast[k], s_ref[k], err_msg=k)
+    assert r_fast == r_ref
+    assert st_fast == st_ref
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 400), st.lists(st.integers(0, 399), max_size=80))
+def test_compact_equals_boolean_indexing(n: int, drops: list[int]) -> None:
+    a = np.arange(n, dtype=np.int64) * 7
+    keep = np.ones(n, dtype=bool)
+    keep[[d for d in drops if d < n]] = False
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(codec, "_BLOCK", 4)  # arrays this small are otherwise simply gathered
+        assert codec._compact(a.copy(), keep).tolist() == a[keep].tolist()
+
+def test_periodic_samples_carry_the_latest_of_a_type_sent_twice_per_tick() -> None:
+    # Ticks of 0x51 0x52 0x52 0x53; the read ends just after a tick's first 0x52, so the
+    # gyro carried to the next read is that frame, not the second 0x52 of the tick before.
+    ticks = [
+        frame_std(0x51, (0, 0, 0, 0)), frame_std(0x52, (1000, 0, 0, 0)),
+        frame_std(0x52, (2000, 0, 0, 0)), frame_std(0x53, (0, 0, 0, 0)),
+        frame_std(0x51, (0, 0, 0, 0)), frame_std(0x52, (3000, 0, 0, 0)),
+    ]
+    for periodic in (True, False):
+        _, cols = _decode_samples([b"".join(ticks), frame_std(0x51, (0, 0, 0, 0))], periodic)
+        # no gyro frame before the first row yet; then the second 0x52 of tick 1; then
+        # the first 0x52 of tick 2 (from the earlier read)
+        assert np.isnan(cols["wx"][0]), periodic
+        assert cols["wx"][1:] == pytest.approx([2000 * 2000 / 32768, 3000 * 2000 / 32768])
