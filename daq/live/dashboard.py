@@ -46,6 +46,9 @@ _PHASE_NAMES = {
     "prompt": "announced", "settle": "settling", "hold_start": "hold (steady)",
     "hold_end": "hold over", "trial_end": "done", "rest": "rest",
 }
+#: the series of an ``exposure`` event plotted (not its ``attempt`` counter, say)
+_EXPOSURE_SERIES = ("vdv_total_m_s175", "vdv_trial", "action_value_m_s175",
+                    "limit_value_m_s175")
 #: half the bar spacing between measured locations and the model at one frequency, Hz
 _BAR_OFFSET_HZ = 0.12
 
@@ -451,6 +454,8 @@ class Dashboard:
             self._guard(self._log_exposure, ev)
 
     def _log_event(self, ev: Event) -> None:
+        if ev.kind == "exposure":
+            return  # once a second during holds: plotted under /exposure, not a log line
         self._at(ev.t_ns * 1e-9)
         words = [ev.kind]
         if ev.trial_id:
@@ -494,7 +499,8 @@ class Dashboard:
     def _log_exposure(self, ev: Event) -> None:
         self._at(ev.t_ns * 1e-9)
         for key, value in (ev.extra or {}).items():
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if key in _EXPOSURE_SERIES and isinstance(value, (int, float)) \
+                    and not isinstance(value, bool):
                 self._log(f"{bp.EXPOSURE}/{key}", rr.Scalars(float(value)))
 
     def _check_viewer(self) -> None:

@@ -71,7 +71,8 @@ def synth_stream(
             Event(int(t_end * 1e9), "hold_end", **common),
             Event(int(t_end * 1e9) + 1, "trial_end", outcome="completed", **common),
             Event(int(t_end * 1e9) + 2, "rest", extra={"duration_s": rest_s}, **common),
-            Event(int(t_end * 1e9) + 3, "exposure", extra={"vdv_total_m_s175": 1.0 + i}),
+            Event(int(t_end * 1e9) + 3, "exposure",
+                  extra={"vdv_total_m_s175": 1.0 + i, "attempt": 1}),
         ]
         drive.append((t_settle, t_end, tr))
         t0 = t_end + rest_s
@@ -204,7 +205,7 @@ def test_four_sensors_logged_as_decimated_vertical_acceleration(saved: Saved) ->
 def test_trial_events_phase_and_document(saved: Saved) -> None:
     _, _, rrd = saved
     t, texts = rrd.column("/events", "TextLog:text")
-    kinds = ["prompt", "settle", "hold_start", "hold_end", "trial_end", "rest", "exposure"]
+    kinds = ["prompt", "settle", "hold_start", "hold_end", "trial_end", "rest"]  # no exposure
     assert [s.split()[0] for s in texts] == kinds * 2 + ["note"]
     assert texts[0] == "prompt a0 2 Hz #1"
     assert texts[4] == "trial_end a0 2 Hz #1 completed"
@@ -222,6 +223,7 @@ def test_trial_events_phase_and_document(saved: Saved) -> None:
     assert "hold (steady)" in during_hold[0]
     _, vdv = rrd.column("/exposure/vdv_total_m_s175", "Scalars:scalars")
     assert vdv == [1.0, 2.0]
+    assert not any(name.startswith("/exposure/attempt") for name in rrd.timed.column_names)
 
 
 def test_stht_live_trial_and_curves(saved: Saved) -> None:
