@@ -329,7 +329,8 @@ def register(app: typer.Typer) -> None:
         except RigError as exc:
             raise fail(str(exc)) from None
         # no protocol: the dashboard shows signals and health only
-        dash = open_dashboard(live_opts, recording_name=f"stream-{Path(rig).stem}")
+        dash = open_dashboard(live_opts, recording_name=f"stream-{Path(rig).stem}",
+                              t0_ns=clock.now_ns())
         console = Console()
         live = console.is_terminal and not fast
         if not console.is_terminal:

@@ -127,11 +127,13 @@ def open_dashboard(
     estimate: Estimator | None = None,
     curves: ModelCurves | None = None,
     echo: Callable[[str], Any] = typer.echo,
+    t0_ns: int = 0,
 ) -> Dashboard | None:
     """Open the sinks ``opts`` asks for and a dashboard logging to them; None if none.
 
     ``estimate`` defaults to the lock-in ratio and ``curves`` to the nominal model's. Sinks
     that cannot be reached are reported with ``echo`` and left out: the session goes on.
+    ``t0_ns``: the clock time at the session's start, zero on the dashboard's timeline.
     """
     if not opts.enabled:
         return None
@@ -169,6 +171,7 @@ def open_dashboard(
         on_close=opened.close,
         viewer_lost=lambda: opened.lost,
         stop_when_lost=opened.viewers_only,
+        t0_ns=t0_ns,
     )
     opened.watch()
     for msg in dash.warnings:

@@ -7,6 +7,7 @@ subject's posture to the prompts, hand everything to ``protocols.runner.Runner``
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import re
 import signal
@@ -43,11 +44,15 @@ def _software_version() -> str:
         return "unknown"
 
 
-def _progress(item: StreamItem) -> None:
-    """One line per finished trial, flushed: scripts (and the kill -9 test) follow it."""
+def _progress(item: StreamItem, t0_ns: int = 0) -> None:
+    """One line per finished trial, flushed: scripts (and the kill -9 test) follow it.
+
+    Times are seconds since ``t0_ns``, the clock time at the start of this run.
+    """
     if isinstance(item, Event) and item.kind == "trial_end":
         reason = f" ({item.message})" if item.message else ""
-        typer.echo(f"[{item.t_ns / 1e9:9.1f} s] {item.trial_id} {item.outcome}{reason}")
+        typer.echo(f"[{(item.t_ns - t0_ns) / 1e9:9.1f} s] {item.trial_id} {item.outcome}"
+                   f"{reason}")
 
 
 def _check_rig_spec(spec: str) -> None:
@@ -233,14 +238,15 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             writer.copy_trials_from(session, sorted(done))
         bus = Bus()
         bus.subscribe(writer, critical=True, name="session file")
+        t0_ns = clock.now_ns()
         dash = open_dashboard(live_opts, recording_name=path.stem,
-                              postures=[p.name for p in proto.postures])
+                              postures=[p.name for p in proto.postures], t0_ns=t0_ns)
         if dash is not None:
             bus.subscribe(dash, name="live dashboard")
         exciter: Exciter = SimExciter(world.exciter) if world is not None else ManualExciter()
         op: Operator
         if yes:
-            bus.subscribe(_progress, name="progress")
+            bus.subscribe(functools.partial(_progress, t0_ns=t0_ns), name="progress")
             op = AutoOperator()
         else:
             op = TerminalOperator()

@@ -111,7 +111,8 @@ class Dashboard:
     acceleration is batched. ``decimate_to_hz`` is the logged rate per sensor, Hz; ``batch_s``
     the span of one ``send_columns`` call to ``recording``, s, and ``archive_batch_s`` to
     ``archive``; ``gravity_tau_s`` the time constant of the running gravity
-    estimate that defines "vertical", s; ``estimate_every_s`` the live STHT update period, s.
+    estimate that defines "vertical", s; ``estimate_every_s`` the live STHT update period, s;
+    ``t0_ns`` the clock time shown as zero on the timeline (the session's start).
     """
 
     def __init__(
@@ -131,6 +132,7 @@ class Dashboard:
         on_close: Callable[[], None] | None = None,
         viewer_lost: Callable[[], str | None] | None = None,
         stop_when_lost: bool = False,
+        t0_ns: int = 0,
     ) -> None:
         if recording is None and archive is None:
             raise ValueError("a dashboard needs a recording, an archive or both")
@@ -171,7 +173,12 @@ class Dashboard:
         self._health: dict[str, Health] = {}
         #: entity path -> (the last text logged there, when, s)
         self._texts: dict[str, tuple[str, float]] = {}
+        self._t0_ns = t0_ns  # clock time of the session's start: the timeline's zero
         self._guard(self._start)
+
+    def _sec(self, t_ns: int) -> float:
+        """Session time of a clock time, s."""
+        return (t_ns - self._t0_ns) * 1e-9
 
     # -- guarded rerun access ---------------------------------------------------------
 
@@ -271,7 +278,7 @@ class Dashboard:
             return
         self.stats.samples_in += n
         s = self._sensors.setdefault(batch.placement, _Sensor())
-        t = batch.t_ns.astype(np.float64) * 1e-9
+        t = (batch.t_ns - self._t0_ns).astype(np.float64) * 1e-9
         a = np.stack([cols["ax"], cols["ay"], cols["az"]], axis=1).astype(np.float64)
         if s.factor == 0:
             if n < 2 or t[-1] <= t[0]:
@@ -376,7 +383,7 @@ class Dashboard:
     def _finish_hold(self, ev: Event) -> None:
         self._live = self._compute()
         self._pending_hold = dict(self._live)
-        self._at(ev.t_ns * 1e-9)
+        self._at(self._sec(ev.t_ns))
         for head, h in self._live.items():
             self._log(f"{bp.STHT_TRIAL}/{head}", rr.Scalars(abs(h)))
 
@@ -423,7 +430,7 @@ class Dashboard:
     # -- events and health ------------------------------------------------------------
 
     def _on_event(self, ev: Event) -> None:
-        t_s = ev.t_ns * 1e-9
+        t_s = self._sec(ev.t_ns)
         self._now_s = max(self._now_s, t_s)
         self._guard(self._log_event, ev)
         if ev.kind in TRIAL_KINDS:
@@ -456,7 +463,7 @@ class Dashboard:
     def _log_event(self, ev: Event) -> None:
         if ev.kind == "exposure":
             return  # once a second during holds: plotted under /exposure, not a log line
-        self._at(ev.t_ns * 1e-9)
+        self._at(self._sec(ev.t_ns))
         words = [ev.kind]
         if ev.trial_id:
             words.append(_trial_label(ev))
@@ -469,7 +476,7 @@ class Dashboard:
         self._log(bp.EVENTS, rr.TextLog(" ".join(words), level=level))
 
     def _log_phase(self, ev: Event) -> None:
-        self._at(ev.t_ns * 1e-9)
+        self._at(self._sec(ev.t_ns))
         state = "rest" if ev.kind == "rest" else f"{_trial_label(ev)} {_PHASE_NAMES[ev.kind]}"
         self._log(bp.PHASE, rr.StateChange(state=state))
 
@@ -497,7 +504,7 @@ class Dashboard:
         self._log_text(bp.TRIAL, "\n".join(lines))
 
     def _log_exposure(self, ev: Event) -> None:
-        self._at(ev.t_ns * 1e-9)
+        self._at(self._sec(ev.t_ns))
         for key, value in (ev.extra or {}).items():
             if key in _EXPOSURE_SERIES and isinstance(value, (int, float)) \
                     and not isinstance(value, bool):
@@ -536,14 +543,14 @@ class Dashboard:
         if self._stopped:
             return
         self._health[h.placement] = h
-        self._now_s = max(self._now_s, h.t_ns * 1e-9)
+        self._now_s = max(self._now_s, self._sec(h.t_ns))
         self._guard(self._log_health, h)
         if self._phase and not self._in_hold:
             # Keep "time left" moving between holds too.
             self._guard(self._log_trial_doc)
 
     def _log_health(self, h: Health) -> None:
-        self._at(h.t_ns * 1e-9)
+        self._at(self._sec(h.t_ns))
         base = f"{bp.HEALTH}/{h.placement}"
         self._log(f"{base}/delivered_hz", rr.Scalars(h.delivered_hz))
         self._log(f"{base}/drops", rr.Scalars(float(h.suspected_drops)))

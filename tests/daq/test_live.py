@@ -608,3 +608,28 @@ def test_lost_viewer_with_nothing_else_to_write_stops_the_dashboard() -> None:
         assert before < len(items)  # it stopped taking items once the viewer was gone
     finally:
         opened.close()
+
+
+def test_timeline_starts_at_the_session_start_on_a_real_clock(saved: Saved,
+                                                             tmp_path: Path) -> None:
+    """A real run's clock reads hours since boot: the dashboard shows session time."""
+    import dataclasses
+
+    offset = 12_345 * 1_000_000_000  # a monotonic clock three hours after boot
+    path = tmp_path / "shifted.rrd"
+    dash = open_dashboard(LiveOptions(save=path), postures=["a0", "a1"], echo=lambda s: None,
+                          curves={"a0": (np.array([1.0, 2.0, 3.0]), np.array([1.1, 1.5, 1.2]))},
+                          t0_ns=offset)
+    assert dash is not None
+    for item in synth_stream(TRIALS):
+        dash(dataclasses.replace(item, t_ns=item.t_ns + offset))
+    dash.close()
+    shifted, plain = read_rrd(path), saved[2]
+    for entity, component in (("/events", "TextLog:text"), ("/stht/trial/forehead",
+                                                            "Scalars:scalars")):
+        t_shift, v_shift = shifted.column(entity, component)
+        t_plain, v_plain = plain.column(entity, component)
+        assert v_shift == v_plain
+        assert t_shift == pytest.approx(t_plain, abs=1e-6)
+    t_acc, _ = shifted.column("/accel/seat", "Scalars:scalars")
+    assert 0 <= t_acc[0] < 1.0
