@@ -116,12 +116,15 @@ class ExportSummary:
         }])
 
 
-def _duration(t_ns: NDArray[np.int64]) -> rr.TimeColumn:
-    return rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]"))
+# Times on the timeline count from the session's first message: a real run's clock reads the
+# host's time since boot, which means nothing to someone browsing the session.
+
+def _duration(t_ns: NDArray[np.int64], t0_ns: int) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, duration=(t_ns - t0_ns).astype("timedelta64[ns]"))
 
 
-def _at(rec: rr.RecordingStream, t_ns: int) -> None:
-    rec.set_time(TIMELINE, duration=np.timedelta64(int(t_ns), "ns"))
+def _at(rec: rr.RecordingStream, t_ns: int, t0_ns: int) -> None:
+    rec.set_time(TIMELINE, duration=np.timedelta64(int(t_ns) - t0_ns, "ns"))
 
 
 def _label(posture: str | None, f_hz: float | None, repeat: int | None) -> str:
@@ -129,7 +132,7 @@ def _label(posture: str | None, f_hz: float | None, repeat: int | None) -> str:
     return f"{posture or '?'} {f} Hz #{'?' if repeat is None else repeat}"
 
 
-def _signals(rec: rr.RecordingStream, session: Any, placement: str) -> int:
+def _signals(rec: rr.RecordingStream, session: Any, placement: str, t0_ns: int) -> int:
     table = session.samples(placement)
     n = len(table.t_ns)
     if n == 0:
@@ -149,7 +152,7 @@ def _signals(rec: rr.RecordingStream, session: Any, placement: str) -> int:
                 continue
             block = np.stack([table.columns[c][lo:hi] for c in present], axis=1).astype(np.float64)
             scalars = block[:, 0] if block.shape[1] == 1 else block
-            rec.send_columns(f"/signals/{placement}/{group}", indexes=[_duration(t)],
+            rec.send_columns(f"/signals/{placement}/{group}", indexes=[_duration(t, t0_ns)],
                              columns=rr.Scalars.columns(scalars=scalars))
         if all(c in table.columns for c in ("ax", "ay", "az")):
             acc = np.stack([table.columns[c][lo:hi] for c in ("ax", "ay", "az")], axis=1)
@@ -159,12 +162,12 @@ def _signals(rec: rr.RecordingStream, session: Any, placement: str) -> int:
             norm = float(np.linalg.norm(g))
             if np.isfinite(norm) and norm > 0:
                 vert = (acc @ (g / norm) - 1.0) * G_M_S2
-                rec.send_columns(f"/signals/{placement}/vertical", indexes=[_duration(t)],
+                rec.send_columns(f"/signals/{placement}/vertical", indexes=[_duration(t, t0_ns)],
                                  columns=rr.Scalars.columns(scalars=vert))
     return n
 
 
-def _trials(rec: rr.RecordingStream, session: Any) -> dict[str, int]:
+def _trials(rec: rr.RecordingStream, session: Any, t0_ns: int) -> dict[str, int]:
     """Trial lanes; returns trial_id -> time of its estimate (end of hold, else end), ns."""
     when: dict[str, int] = {}
     for tr in session.trials():
@@ -176,13 +179,13 @@ def _trials(rec: rr.RecordingStream, session: Any) -> dict[str, int]:
             marks.append((tr.hold_end_ns, f"{label} · after hold"))
         marks.append((tr.end_ns, "between trials"))
         for t_ns, state in marks:
-            _at(rec, t_ns)
+            _at(rec, t_ns, t0_ns)
             rec.log("/trials/state", rr.StateChange(state=state))
         when[tr.trial_id] = tr.hold_end_ns if tr.hold_end_ns is not None else tr.end_ns
     return when
 
 
-def _events(rec: rr.RecordingStream, session: Any) -> None:
+def _events(rec: rr.RecordingStream, session: Any, t0_ns: int) -> None:
     for ev in session.events:
         words = [ev.kind]
         if ev.trial_id:
@@ -192,7 +195,7 @@ def _events(rec: rr.RecordingStream, session: Any) -> None:
         if ev.message:
             words.append(f"— {ev.message}")
         warn = ev.kind in _WARN_KINDS or ev.outcome in ("aborted", "invalid")
-        _at(rec, ev.t_ns)
+        _at(rec, ev.t_ns, t0_ns)
         rec.log("/events", rr.TextLog(" ".join(words),
                                       level=rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO))
         if ev.kind == "exposure":
@@ -201,23 +204,23 @@ def _events(rec: rr.RecordingStream, session: Any) -> None:
                     rec.log(f"/exposure/{key}", rr.Scalars(float(value)))
 
 
-def _health(rec: rr.RecordingStream, session: Any) -> None:
+def _health(rec: rr.RecordingStream, session: Any, t0_ns: int) -> None:
     for h in session.health:
-        _at(rec, h.t_ns)
+        _at(rec, h.t_ns, t0_ns)
         rec.log(f"/health/{h.placement}/delivered_hz", rr.Scalars(h.delivered_hz))
         rec.log(f"/health/{h.placement}/drops", rr.Scalars(float(h.suspected_drops)))
         if h.battery_v is not None:
             rec.log(f"/health/{h.placement}/battery_v", rr.Scalars(h.battery_v))
 
 
-def _estimates(rec: rr.RecordingStream, trials: Iterable[TrialEstimate], when: Mapping[str, int]
-               ) -> int:
+def _estimates(rec: rr.RecordingStream, trials: Iterable[TrialEstimate], when: Mapping[str, int],
+               t0_ns: int) -> int:
     count = 0
     for tr in trials:
         t_ns = when.get(tr.trial_id)
         if t_ns is None:
             continue
-        _at(rec, t_ns)
+        _at(rec, t_ns, t0_ns)
         for key, value in tr.stht.items():
             if value is not None and np.isfinite(value):
                 rec.log(f"/estimates/{key}", rr.Scalars(float(value)))
@@ -301,11 +304,12 @@ def export_session(session: Any, results: Any, path: str | Path, *,
         placements = tuple(session.placements)
         postures = sorted(set(res.curves["posture"])) if not res.curves.empty else []
         rec.send_blueprint(export_blueprint(placements, postures))
-        samples = sum(_signals(rec, session, p) for p in placements)
-        when = _trials(rec, session)
-        _events(rec, session)
-        _health(rec, session)
-        estimates = _estimates(rec, res.trials, when)
+        t0 = int(session.start_ns or 0)
+        samples = sum(_signals(rec, session, p, t0) for p in placements)
+        when = _trials(rec, session, t0)
+        _events(rec, session, t0)
+        _health(rec, session, t0)
+        estimates = _estimates(rec, res.trials, when, t0)
         curves = _curves(rec, res.curves, res.model)
         meta = "\n".join(f"- **{k}**: " + ", ".join(f"{a}={b}" for a, b in v.items())
                          for k, v in session.metadata.items())

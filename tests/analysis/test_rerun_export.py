@@ -53,7 +53,7 @@ def test_export_roundtrip(session_path: Path, tmp_path: Path) -> None:
     seat = session.samples("seat")
     t, acc = rrd.column("/signals/seat/acc", "Scalars:scalars")
     assert len(t) == len(seat.t_ns)
-    assert np.allclose(t, seat.t_ns * 1e-9)
+    assert np.allclose(t, (seat.t_ns - session.start_ns) * 1e-9)
     assert np.allclose(np.array(acc)[:, 2], seat.columns["az"], atol=1e-6)
     tv, vert = rrd.column("/signals/forehead/vertical", "Scalars:scalars")
     hold = (tv > 3.5) & (tv < 7.0)  # trial 0: hold 3.0-7.0 s
@@ -113,3 +113,24 @@ def test_model_curve_comes_from_the_analysis_when_not_given(
     model = read_rrd(out, "/curves/**").static_value("/curves/lockin/a0/model", "BarChart:values")
     expected = float(np.abs(stht(nominal_parameters(), "a0", np.array([2.0])))[0])
     assert model["buffer"] == pytest.approx([expected], rel=1e-3)
+
+
+def test_timeline_counts_from_the_session_start(session_path: Path, tmp_path: Path) -> None:
+    """A real run's clock reads the host's time since boot; the export shows session time."""
+    import dataclasses
+
+    offset = 12_345 * 1_000_000_000
+    shifted = tmp_path / "shifted.mcap"
+    writer = SessionWriter(shifted, fsync=False)
+    for item in synth_stream(TRIALS, hold_s=4.0):
+        writer(dataclasses.replace(item, t_ns=item.t_ns + offset))
+    writer.close()
+    plain_rrd, shifted_rrd = tmp_path / "plain.rrd", tmp_path / "shifted.rrd"
+    export_session(open_session(session_path), hand_results(), plain_rrd)
+    export_session(open_session(shifted), hand_results(), shifted_rrd)
+    for entity, component in (("/events", "TextLog:text"), ("/trials/state", "StateChange:state")):
+        t_plain, v_plain = read_rrd(plain_rrd).column(entity, component)
+        t_shift, v_shift = read_rrd(shifted_rrd).column(entity, component)
+        assert v_shift == v_plain
+        assert t_shift == pytest.approx(t_plain, abs=1e-6)
+        assert t_shift[0] < 10.0
