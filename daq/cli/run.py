@@ -179,19 +179,47 @@ def register(app: typer.Typer) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         code, complete = _record(proto, plan, session, done, rig, path, fast=fast,
                                  yes=yes or fast, operator=operator, notes=notes,
-                                 live_opts=live_opts, rate_hz=rate)
+                                 live_opts=live_opts, rate_hz=rate, final_path=target)
         if path != target:
             if complete:
                 os.replace(path, target)
             else:
                 typer.echo(f"{resume} is unchanged; the partial result is in {path}", err=True)
+        if complete:
+            _next_steps(target, protocol, rig, subject, len(plan.trials) + len(done), fast)
         if code:
             raise typer.Exit(code)
 
 
+def _next_steps(path: Path, protocol: str, rig: str, subject: str, planned: int,
+                fast: bool) -> None:
+    """What the session file holds, and the commands that come next."""
+    from collections import Counter
+
+    from daq.session import SessionFileError, open_session
+
+    try:
+        trials = open_session(path).trials()
+    except SessionFileError:
+        return
+    counts = Counter(t.status for t in trials)
+    order = ["completed", *sorted(set(counts) - {"completed"})]
+    words = ", ".join(f"{counts[s]} {s}" for s in order if counts[s])
+    left = planned - len({t.trial_id for t in trials if t.status == "completed"})
+    typer.echo(f"trials in the file: {words or 'none'}; "
+               + (f"{left} of {planned} planned still to run" if left > 0
+                  else "every planned trial is done"))
+    if left > 0:
+        typer.echo(f"to run the rest: daq run {protocol} --rig {rig} --subject {subject} "
+                   f"--resume {path}{' --fast' if fast else ''}")
+    if counts["completed"]:
+        typer.echo(f"to analyse it:   analyze {path} --out out/{path.stem}")
+
+
 def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, path: Path, *,
             fast: bool, yes: bool, operator: str, notes: str,
-            live_opts: LiveOptions, rate_hz: float | None = None) -> tuple[int, bool]:
+            live_opts: LiveOptions, rate_hz: float | None = None,
+            final_path: Path | None = None) -> tuple[int, bool]:
     """Run and record (``rate_hz``: the simulated rig's rate, Hz); returns the exit code
     (0 done, 1 aborted or write error, 130 interrupted: Ctrl-C, SIGTERM, SIGHUP) and whether
     the file was closed complete."""
@@ -271,7 +299,8 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         writer.close()
         complete = True
         size_mb = path.stat().st_size / 1e6
-        typer.echo(f"{result.message}; session file {path} ({size_mb:.1f} MB)")
+        # a resumed session is written beside its input, which it replaces once complete
+        typer.echo(f"{result.message}; session file {final_path or path} ({size_mb:.1f} MB)")
         if result.state.value == "done":
             code = 0
         elif "interrupted by" in result.message:

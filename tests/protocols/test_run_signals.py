@@ -30,6 +30,9 @@ def test_signal_mid_run_leaves_a_complete_file(tmp_path: Path, sig: signal.Signa
     assert proc.returncode == 130, err
     said = "Ctrl-C" if sig == signal.SIGINT else sig.name
     assert f"aborted: interrupted by {said};" in out_text, out_text
+    # the operator is told how to finish the session
+    assert f"to run the rest: daq run demo --rig sim --subject S01 --resume {out} --fast" \
+        in out_text, out_text
     session = open_session(out)
     assert not session.truncated
     kinds = [e.kind for e in session.events]

@@ -88,6 +88,9 @@ def test_fast_run_records_a_complete_session(short: Path, tmp_path: Path) -> Non
                                    "--fast", "--out", str(out), "--operator", "op1"])
     assert res.exit_code == 0, res.output
     assert "2 of 2 trials completed" in res.output
+    assert "trials in the file: 2 completed; every planned trial is done" in res.output
+    assert f"analyze {out} --out out/s" in res.output
+    assert "--resume" not in res.output
     s = open_session(out)
     assert not s.truncated
     assert [(t.trial_id, t.status) for t in s.trials()] == [(i, "completed") for i in IDS]
@@ -127,6 +130,8 @@ def test_resume_keeps_completed_and_runs_the_rest(short: Path, tmp_path: Path) -
                                       "--fast", "--resume", str(path)])
     assert result.exit_code == 0, result.output
     assert not (tmp_path / "cut.mcap.resumed.mcap").exists()
+    assert f"session file {path} (" in result.output  # the final file, not its temporary
+    assert "trials in the file: 2 completed; every planned trial is done" in result.output
     s = open_session(path)
     trials = s.trials()
     assert sorted(t.trial_id for t in trials if t.status == "completed") == IDS
