@@ -527,7 +527,10 @@ def _header(an: SessionAnalysis, n_usable: int) -> str:
     by_status: dict[str, int] = {}
     for r in an.trials:
         by_status[r.status] = by_status.get(r.status, 0) + 1
-    rows = [("Subject", an.subject),
+    sub = md.get("subject", {})
+    facts = [f"{sub[k]} {unit}" for k, unit in (("age_years", "years"), ("mass_kg", "kg"),
+                                                 ("height_m", "m")) if sub.get(k)]
+    rows = [("Subject", an.subject + (f" ({', '.join(facts)})" if facts else "")),
             ("Protocol", (an.protocol or "?") + (f": {desc}" if desc else "")),
             ("Date (start)", ses.get("start_wall_time", "") or "not recorded"),
             ("Operator", ses.get("operator", "") or "not recorded"),

@@ -741,12 +741,17 @@ class Runner:
 
 def session_metadata(protocol: ProtocolDef, plan: Plan, *, session_id: str, operator: str,
                      notes: str, rig: dict[str, str], software: str,
-                     simulation: dict[str, str] | None = None) -> dict[str, dict[str, str]]:
-    """The metadata records written at the start of a session (docs/contracts.md)."""
+                     simulation: dict[str, str] | None = None,
+                     subject: dict[str, str] | None = None) -> dict[str, dict[str, str]]:
+    """The metadata records written at the start of a session (docs/contracts.md).
+
+    ``subject``: optional facts of the subject (``age_years``, ``mass_kg``, ``height_m``) beside
+    the pseudonymous id; never a name.
+    """
     md = {
         "session": {"session_id": session_id, "operator": operator, "notes": notes,
                     "start_wall_time": datetime.now(UTC).isoformat(timespec="seconds")},
-        "subject": {"id": plan.subject},
+        "subject": {**(subject or {}), "id": plan.subject},
         "rig": dict(rig),
         "protocol": {"name": protocol.name, "source": protocol.source, "text": protocol.text,
                      "order": protocol.order, "trials": str(len(plan.trials)),

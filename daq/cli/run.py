@@ -109,6 +109,12 @@ def register(app: typer.Typer) -> None:
         fmt: Annotated[str, typer.Option("--format", help="Dry run: text or json.")] = "text",
         operator: Annotated[str, typer.Option("--operator", help="Operator's name.")] = "",
         notes: Annotated[str, typer.Option("--notes", help="Free notes for the session.")] = "",
+        age: Annotated[int | None, typer.Option(
+            "--age", help="Subject's age, years (optional).")] = None,
+        mass: Annotated[float | None, typer.Option(
+            "--mass", help="Subject's body mass, kg (optional).")] = None,
+        height: Annotated[float | None, typer.Option(
+            "--height", help="Subject's height, m (optional).")] = None,
         live: LiveFlag = False,
         live_connect: LiveConnect = None,
         live_web: LiveWeb = False,
@@ -127,6 +133,7 @@ def register(app: typer.Typer) -> None:
         if not _SUBJECT.fullmatch(subject):
             raise fail(f"--subject: {subject!r} is not a pseudonymous id "
                         "(1-32 letters, digits, _ or -; no names)")
+        subject_info = _subject_info(age, mass, height)
         try:
             plan = expand_plan(proto, subject)
         except ValueError as exc:
@@ -147,6 +154,9 @@ def register(app: typer.Typer) -> None:
             was = session.metadata.get("subject", {}).get("id")
             if was is not None and was != subject:
                 raise fail(f"--resume: {resume} is a session of subject {was}, not {subject}")
+            # what the first run recorded of the subject, unless given again
+            subject_info = {**{k: v for k, v in session.metadata.get("subject", {}).items()
+                               if k != "id"}, **subject_info}
             ids = {t.trial_id for t in plan.trials}
             done = {r.trial_id for r in records if r.status == "completed" and r.trial_id in ids}
             plan = remaining(plan, done)
@@ -179,7 +189,8 @@ def register(app: typer.Typer) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         code, complete = _record(proto, plan, session, done, rig, path, fast=fast,
                                  yes=yes or fast, operator=operator, notes=notes,
-                                 live_opts=live_opts, rate_hz=rate, final_path=target)
+                                 live_opts=live_opts, rate_hz=rate, final_path=target,
+                                 subject_info=subject_info)
         if path != target:
             if complete:
                 os.replace(path, target)
@@ -189,6 +200,22 @@ def register(app: typer.Typer) -> None:
             _next_steps(target, protocol, rig, subject, len(plan.trials) + len(done), fast)
         if code:
             raise typer.Exit(code)
+
+
+def _subject_info(age: int | None, mass: float | None, height: float | None) -> dict[str, str]:
+    """The optional subject facts, checked for plausible adult values (units say the rest)."""
+    info: dict[str, str] = {}
+    for name, key, value, lo, hi, unit in (
+            ("--age", "age_years", age, 16, 100, "years"),
+            ("--mass", "mass_kg", mass, 30, 250, "kg"),
+            ("--height", "height_m", height, 1.0, 2.5, "m")):
+        if value is None:
+            continue
+        if not lo <= value <= hi:
+            raise fail(f"{name}: {value:g} {unit} is outside {lo:g}-{hi:g} {unit}"
+                       + (" (give metres, e.g. 1.78)" if key == "height_m" and value > 3 else ""))
+        info[key] = f"{value:g}"
+    return info
 
 
 def _next_steps(path: Path, protocol: str, rig: str, subject: str, planned: int,
@@ -219,7 +246,8 @@ def _next_steps(path: Path, protocol: str, rig: str, subject: str, planned: int,
 def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, path: Path, *,
             fast: bool, yes: bool, operator: str, notes: str,
             live_opts: LiveOptions, rate_hz: float | None = None,
-            final_path: Path | None = None) -> tuple[int, bool]:
+            final_path: Path | None = None,
+            subject_info: dict[str, str] | None = None) -> tuple[int, bool]:
     """Run and record (``rate_hz``: the simulated rig's rate, Hz); returns the exit code
     (0 done, 1 aborted or write error, 130 interrupted: Ctrl-C, SIGTERM, SIGHUP) and whether
     the file was closed complete."""
@@ -255,7 +283,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         md = session_metadata(
             proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
             rig=rig.metadata(), software=_software_version(),
-            simulation=world.truth() if world is not None else None)
+            simulation=world.truth() if world is not None else None, subject=subject_info)
         if session is not None:
             md["session"]["resumed_from"] = str(session.path if hasattr(session, "path") else "")
             md["session"]["kept_trials"] = str(len(done))

@@ -211,6 +211,18 @@ def test_cli_dry_run_checks_the_rig_file_without_opening_it(tmp_path: Path) -> N
     assert res.exit_code == 0, res.output  # serial ports that do not exist here: not opened
 
 
+@pytest.mark.parametrize(("args", "message"), [
+    (["--age", "7"], "--age: 7 years is outside"),
+    (["--mass", "785"], "--mass: 785 kg is outside"),
+    (["--height", "178"], "give metres"),
+])
+def test_cli_implausible_subject_facts_exit_2(args: list[str], message: str) -> None:
+    res = CliRunner().invoke(app, ["run", "demo", "--rig", "sim", "--subject", "S01",
+                                   "--dry-run", *args])
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith("error: ") and message in res.output, res.output
+
+
 def test_cli_dry_run_json() -> None:
     res = CliRunner().invoke(app, ["run", "demo", "--rig", "sim", "--subject", "S01",
                                    "--dry-run", "--format", "json"])

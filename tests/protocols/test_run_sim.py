@@ -85,7 +85,8 @@ def check_no_gaps(path: Path, rate_hz: float = 1600.0) -> dict[str, int]:
 def test_fast_run_records_a_complete_session(short: Path, tmp_path: Path) -> None:
     out = tmp_path / "s.mcap"
     res = CliRunner().invoke(app, ["run", str(short), "--rig", "sim", "--subject", "S07",
-                                   "--fast", "--out", str(out), "--operator", "op1"])
+                                   "--fast", "--out", str(out), "--operator", "op1",
+                                   "--age", "28", "--mass", "78.5", "--height", "1.78"])
     assert res.exit_code == 0, res.output
     assert "2 of 2 trials completed" in res.output
     assert "trials in the file: 2 completed; every planned trial is done" in res.output
@@ -96,7 +97,8 @@ def test_fast_run_records_a_complete_session(short: Path, tmp_path: Path) -> Non
     assert [(t.trial_id, t.status) for t in s.trials()] == [(i, "completed") for i in IDS]
     for name in ("session", "subject", "rig", "protocol", "software", "simulation"):
         assert name in s.metadata, name
-    assert s.metadata["subject"]["id"] == "S07"
+    assert s.metadata["subject"] == {"id": "S07", "age_years": "28", "mass_kg": "78.5",
+                                     "height_m": "1.78"}
     assert s.metadata["session"]["operator"] == "op1"
     assert s.metadata["protocol"]["text"] == SHORT
     assert s.attachments["protocol.toml"].decode() == SHORT
