@@ -220,7 +220,8 @@ def test_cli_implausible_subject_facts_exit_2(args: list[str], message: str) -> 
     res = CliRunner().invoke(app, ["run", "demo", "--rig", "sim", "--subject", "S01",
                                    "--dry-run", *args])
     assert res.exit_code == 2, res.output
-    assert res.output.startswith("error: ") and message in res.output, res.output
+    assert res.output.startswith("error: "), res.output
+    assert message in res.output, res.output
 
 
 def test_cli_dry_run_json() -> None:
