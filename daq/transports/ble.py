@@ -53,7 +53,7 @@ def _bleak_factory(address: str, on_disconnect: Callable[[Any], None]) -> BleCli
     try:
         from bleak import BleakClient
     except ImportError:  # pragma: no cover - bleak is an optional extra
-        raise TransportError("ble:// needs bleak: pip install 'wbv[ble]'") from None
+        raise TransportError("ble:// needs bleak: pip install 'wbv-lab[ble]'") from None
     client: BleClient = BleakClient(address, disconnected_callback=on_disconnect)
     return client
 
