@@ -1,6 +1,6 @@
 """Benchmark: `analyze` on a full study session vs the plain MCAP reader on the same file.
 
-The session (protocols/paper.toml: 108 trials at 1.6 kHz, 4 sensors, ~3.2 h, ~1 GB) is
+The session (protocols/paper.toml: 108 trials at 1.6 kHz, 4 sensors, ~3.2 h, ~0.5 GB) is
 recorded once with ``daq run paper --rig sim --subject S01 --fast --yes`` (~2 min) and cached
 as ``out/bench/paper.mcap``; delete it to record it again. Then, interleaved so that the load
 of this shared machine hits both alike, each repeated ``REPEATS`` times (median):
