@@ -187,7 +187,7 @@ def register(app: typer.Typer) -> None:
         # A resumed session is written beside the input and replaces it only once complete.
         path = target.with_name(target.name + ".resumed.mcap") if target == resume else target
         path.parent.mkdir(parents=True, exist_ok=True)
-        code, complete = _record(proto, plan, session, done, rig, path, fast=fast,
+        code, complete, outcomes = _record(proto, plan, session, done, rig, path, fast=fast,
                                  yes=yes or fast, operator=operator, notes=notes,
                                  live_opts=live_opts, rate_hz=rate, final_path=target,
                                  subject_info=subject_info)
@@ -197,7 +197,8 @@ def register(app: typer.Typer) -> None:
             else:
                 typer.echo(f"{resume} is unchanged; the partial result is in {path}", err=True)
         if complete:
-            _next_steps(target, protocol, rig, subject, len(plan.trials) + len(done), fast)
+            _next_steps(target, protocol, rig, subject, len(plan.trials) + len(done), done,
+                        outcomes, fast)
         if code:
             raise typer.Exit(code)
 
@@ -219,27 +220,25 @@ def _subject_info(age: int | None, mass: float | None, height: float | None) -> 
 
 
 def _next_steps(path: Path, protocol: str, rig: str, subject: str, planned: int,
-                fast: bool) -> None:
-    """What the session file holds, and the commands that come next."""
+                kept: set[str], outcomes: list[Any], fast: bool) -> None:
+    """What the session file holds (``kept`` trials of a resumed file, and this run's
+    ``outcomes``), and the commands that come next. Reopening the file instead would cost
+    seconds on a 3-hour session."""
     from collections import Counter
 
-    from daq.session import SessionFileError, open_session
-
-    try:
-        trials = open_session(path).trials()
-    except SessionFileError:
-        return
-    counts = Counter(t.status for t in trials)
+    counts = Counter(o.outcome for o in outcomes)
+    counts["completed"] += len(kept)
+    done = kept | {o.trial_id for o in outcomes if o.outcome == "completed"}
     order = ["completed", *sorted(set(counts) - {"completed"})]
     words = ", ".join(f"{counts[s]} {s}" for s in order if counts[s])
-    left = planned - len({t.trial_id for t in trials if t.status == "completed"})
-    typer.echo(f"trials in the file: {words or 'none'}; "
+    left = planned - len(done)
+    typer.echo(f"trials: {words or 'none'}; "
                + (f"{left} of {planned} planned still to run" if left > 0
                   else "every planned trial is done"))
     if left > 0:
         typer.echo(f"to run the rest: daq run {protocol} --rig {rig} --subject {subject} "
                    f"--resume {path}{' --fast' if fast else ''}")
-    if counts["completed"]:
+    if done:
         typer.echo(f"to analyse it:   analyze {path} --out out/{path.stem}")
 
 
@@ -247,10 +246,10 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             fast: bool, yes: bool, operator: str, notes: str,
             live_opts: LiveOptions, rate_hz: float | None = None,
             final_path: Path | None = None,
-            subject_info: dict[str, str] | None = None) -> tuple[int, bool]:
+            subject_info: dict[str, str] | None = None) -> tuple[int, bool, list[Any]]:
     """Run and record (``rate_hz``: the simulated rig's rate, Hz); returns the exit code
-    (0 done, 1 aborted or write error, 130 interrupted: Ctrl-C, SIGTERM, SIGHUP) and whether
-    the file was closed complete."""
+    (0 done, 1 aborted or write error, 130 interrupted: Ctrl-C, SIGTERM, SIGHUP), whether
+    the file was closed complete, and the run's trial outcomes."""
     from daq.cli.wiring import make_rig
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
@@ -267,7 +266,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
                else make_rig(rig_spec, clock, rate_hz=rate_hz))
     except (RigError, OSError, ValueError) as exc:
         typer.echo(f"error: --rig: {exc}", err=True)
-        return 2, False
+        return 2, False, []
     world = getattr(rig, "world", None)
     try:
         # fsync protects against power loss, which a simulated run does not meet; the page
@@ -276,9 +275,10 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
     except SessionWriteError as exc:
         rig.close()
         typer.echo(f"error: {exc}", err=True)
-        return 1, False
+        return 1, False, []
     dash = None
     code, complete = 1, False
+    outcomes: list[Any] = []
     try:
         md = session_metadata(
             proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
@@ -326,6 +326,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
                 close()
         writer.close()
         complete = True
+        outcomes = result.outcomes
         size_mb = path.stat().st_size / 1e6
         # a resumed session is written beside its input, which it replaces once complete
         typer.echo(f"{result.message}; session file {final_path or path} ({size_mb:.1f} MB)")
@@ -343,7 +344,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         if dash is not None:
             dash.close()
         rig.close()
-    return code, complete
+    return code, complete, outcomes
 
 
 @contextlib.contextmanager

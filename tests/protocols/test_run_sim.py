@@ -89,7 +89,7 @@ def test_fast_run_records_a_complete_session(short: Path, tmp_path: Path) -> Non
                                    "--age", "28", "--mass", "78.5", "--height", "1.78"])
     assert res.exit_code == 0, res.output
     assert "2 of 2 trials completed" in res.output
-    assert "trials in the file: 2 completed; every planned trial is done" in res.output
+    assert "trials: 2 completed; every planned trial is done" in res.output
     assert f"analyze {out} --out out/s" in res.output
     assert "--resume" not in res.output
     s = open_session(out)
@@ -133,7 +133,7 @@ def test_resume_keeps_completed_and_runs_the_rest(short: Path, tmp_path: Path) -
     assert result.exit_code == 0, result.output
     assert not (tmp_path / "cut.mcap.resumed.mcap").exists()
     assert f"session file {path} (" in result.output  # the final file, not its temporary
-    assert "trials in the file: 2 completed; every planned trial is done" in result.output
+    assert "trials: 2 completed; every planned trial is done" in result.output
     s = open_session(path)
     trials = s.trials()
     assert sorted(t.trial_id for t in trials if t.status == "completed") == IDS
