@@ -404,9 +404,12 @@ def test_kill_9_then_resume(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_full_paper_study_fast(tmp_path: Path) -> None:
-    """108 trials, about 3 h of session time, on the simulated rig: time, size, zero loss."""
+    """108 trials, about 3 h of session time, on the simulated rig: size, zero loss.
+
+    Its speed (issue 4: under 2 minutes) is judged by tests/benchmarks/test_bench_full_study.py,
+    not here: the figure printed below is for information.
+    """
     out = tmp_path / "paper.mcap"
-    # the whole command, start-up and file close included, as a user would time it
     t0, c0 = time.perf_counter(), time.process_time()
     res = CliRunner().invoke(app, ["run", "paper", "--rig", "sim:3", "--subject", "S03",
                                    "--fast", "--out", str(out)])
@@ -426,7 +429,7 @@ def test_full_paper_study_fast(tmp_path: Path) -> None:
     mb_per_h = out.stat().st_size / 1e6 / (session_s / 3600)
     print(f"\nfull study: {session_s / 3600:.2f} h of session in {wall_s:.0f} s wall "
           f"({cpu_s:.0f} s CPU), {mb_per_h:.0f} MB per hour of session")
-    assert wall_s < 120.0
+    assert 150 < mb_per_h < 170  # the README's figure: about 156 MB per hour
 
 
 @pytest.mark.slow
