@@ -485,14 +485,17 @@ class Session:
         if st is None:
             st = self.sensor_stats[placement] = SensorStats(placement)
         body = offsets + 31
-        if not np.isin(_gather(raw, body, "<u4"), _SB_MAGICS_U32).all():
+        magic = _gather(raw, body, "<u4")
+        if not ((magic == _SB_MAGICS_U32[0]) | (magic == _SB_MAGICS_U32[-1])).all():
             raise ValueError("not a sample batch message")
         first_index = _gather(raw, body + 4, "<i8")
         n = _gather(raw, body + 12, "<u4").astype(np.int64)
         names_len = _gather(raw, body + 18, "<u2")
         if (names_len == names_len[0]).all():
             fields = raw[(body + _SB_HEAD_SIZE)[:, None] + np.arange(int(names_len[0]))]
-            distinct = sorted(np.unique(fields, axis=0, return_index=True)[1].tolist())
+            # nearly always one column set per chunk: a comparison, not a sort, tells
+            distinct = ([0] if bool((fields == fields[0]).all()) else
+                        sorted(np.unique(fields, axis=0, return_index=True)[1].tolist()))
         else:  # rare: column sets of different widths, look at every batch
             distinct = list(range(body.size))
         for j in distinct:
