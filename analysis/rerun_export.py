@@ -21,6 +21,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
+from daq.live import blueprint as bp
+
 G_M_S2 = 9.80665
 TIMELINE = "time"
 #: columns of one plotted group of a sensor, and their unit
@@ -32,7 +34,6 @@ GROUPS: dict[str, tuple[tuple[str, ...], str]] = {
 }
 CURVE_COLUMNS = ("posture", "frequency_hz", "estimator", "location", "stht_mean", "stht_sd", "n")
 _BAR_STEP_HZ = 0.1
-_WARN_KINDS = ("warning", "abort", "skip", "redo")
 #: samples per send_columns call: bounds memory on a 3-hour session
 _PIECE = 16_000
 
@@ -127,11 +128,6 @@ def _at(rec: rr.RecordingStream, t_ns: int, t0_ns: int) -> None:
     rec.set_time(TIMELINE, duration=np.timedelta64(int(t_ns) - t0_ns, "ns"))
 
 
-def _label(posture: str | None, f_hz: float | None, repeat: int | None) -> str:
-    f = "?" if f_hz is None else f"{f_hz:g}"
-    return f"{posture or '?'} {f} Hz #{'?' if repeat is None else repeat}"
-
-
 def _signals(rec: rr.RecordingStream, session: Any, placement: str, t0_ns: int) -> int:
     table = session.samples(placement)
     n = len(table.t_ns)
@@ -171,7 +167,7 @@ def _trials(rec: rr.RecordingStream, session: Any, t0_ns: int) -> dict[str, int]
     """Trial lanes; returns trial_id -> time of its estimate (end of hold, else end), ns."""
     when: dict[str, int] = {}
     for tr in session.trials():
-        label = _label(tr.posture, tr.frequency_hz, tr.repeat)
+        label = bp.trial_label(tr.posture, tr.frequency_hz, tr.repeat)
         marks = [(tr.start_ns, f"{label} · {tr.status}")]
         if tr.hold_start_ns is not None:
             marks.append((tr.hold_start_ns, f"{label} · hold"))
@@ -186,22 +182,19 @@ def _trials(rec: rr.RecordingStream, session: Any, t0_ns: int) -> dict[str, int]
 
 
 def _events(rec: rr.RecordingStream, session: Any, t0_ns: int) -> None:
+    """The event log, and the exposure readings as scalars (as the live dashboard has them)."""
     for ev in session.events:
-        words = [ev.kind]
-        if ev.trial_id:
-            words.append(_label(ev.posture, ev.frequency_hz, ev.repeat))
-        if ev.outcome:
-            words.append(ev.outcome)
-        if ev.message:
-            words.append(f"— {ev.message}")
-        warn = ev.kind in _WARN_KINDS or ev.outcome in ("aborted", "invalid")
         _at(rec, ev.t_ns, t0_ns)
-        rec.log("/events", rr.TextLog(" ".join(words),
-                                      level=rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO))
+        line = bp.event_line(ev)
+        if line is not None:
+            text, warn = line
+            rec.log(bp.EVENTS, rr.TextLog(
+                text, level=rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO))
         if ev.kind == "exposure":
             for key, value in (ev.extra or {}).items():
-                if isinstance(value, (int, float)) and not isinstance(value, bool):
-                    rec.log(f"/exposure/{key}", rr.Scalars(float(value)))
+                if key in bp.EXPOSURE_SERIES and isinstance(value, (int, float)) \
+                        and not isinstance(value, bool):
+                    rec.log(f"{bp.EXPOSURE}/{key}", rr.Scalars(float(value)))
 
 
 def _health(rec: rr.RecordingStream, session: Any, t0_ns: int) -> None:

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import rerun.blueprint as rrb
 
-from daq.stream import PLACEMENTS
+from daq.stream import PLACEMENTS, Event
 
 #: Timeline of every live entity: session-clock time as a duration.
 TIMELINE = "time"
@@ -28,6 +28,34 @@ EVENTS = "/events"  #: TextLog of every event
 
 #: Sensors whose signal divided by the seat's is a seat-to-head transmissibility.
 HEAD_PLACEMENTS: tuple[str, ...] = ("forehead", "backhead")
+
+
+#: Event kinds shown as warnings in the event log (besides aborted and invalid outcomes).
+WARN_KINDS = frozenset({"warning", "abort", "skip", "redo", "override"})
+#: The numbers of an ``exposure`` event that are plotted (not its ``attempt`` counter, say).
+EXPOSURE_SERIES = ("vdv_total_m_s175", "vdv_trial", "action_value_m_s175",
+                   "limit_value_m_s175")
+
+
+def trial_label(posture: str | None, frequency_hz: float | None, repeat: int | None) -> str:
+    """``a0 2 Hz #1``: how the event log and the trial lanes name a trial."""
+    f = "?" if frequency_hz is None else format(frequency_hz, "g")
+    return f"{posture or '?'} {f} Hz #{'?' if repeat is None else repeat}"
+
+
+def event_line(ev: Event) -> tuple[str, bool] | None:
+    """The event log's line for ``ev`` and whether it is a warning; None for an exposure
+    reading (about once a second during holds: plotted under EXPOSURE, not logged)."""
+    if ev.kind == "exposure":
+        return None
+    words = [ev.kind]
+    if ev.trial_id:
+        words.append(trial_label(ev.posture, ev.frequency_hz, ev.repeat))
+    if ev.outcome:
+        words.append(ev.outcome)
+    if ev.message:
+        words.append(f"— {ev.message}")
+    return " ".join(words), ev.kind in WARN_KINDS or ev.outcome in ("aborted", "invalid")
 
 
 def accel_path(placement: str) -> str:

@@ -41,14 +41,10 @@ Estimator = Callable[[Series, Series, Series, float], complex]
 ModelCurves = Mapping[str, tuple[Any, Any]]
 
 TRIAL_KINDS = ("prompt", "settle", "hold_start", "hold_end", "trial_end", "rest")
-_WARN_KINDS = {"warning", "abort", "skip", "redo", "override"}
 _PHASE_NAMES = {
     "prompt": "announced", "settle": "settling", "hold_start": "hold (steady)",
     "hold_end": "hold over", "trial_end": "done", "rest": "rest",
 }
-#: the series of an ``exposure`` event plotted (not its ``attempt`` counter, say)
-_EXPOSURE_SERIES = ("vdv_total_m_s175", "vdv_trial", "action_value_m_s175",
-                    "limit_value_m_s175")
 #: half the bar spacing between measured locations and the model at one frequency, Hz
 _BAR_OFFSET_HZ = 0.12
 
@@ -461,23 +457,18 @@ class Dashboard:
             self._guard(self._log_exposure, ev)
 
     def _log_event(self, ev: Event) -> None:
-        if ev.kind == "exposure":
-            return  # once a second during holds: plotted under /exposure, not a log line
+        line = bp.event_line(ev)
+        if line is None:
+            return
         self._at(self._sec(ev.t_ns))
-        words = [ev.kind]
-        if ev.trial_id:
-            words.append(_trial_label(ev))
-        if ev.outcome:
-            words.append(ev.outcome)
-        if ev.message:
-            words.append(f"— {ev.message}")
-        warn = ev.kind in _WARN_KINDS or ev.outcome in ("aborted", "invalid")
+        text, warn = line
         level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
-        self._log(bp.EVENTS, rr.TextLog(" ".join(words), level=level))
+        self._log(bp.EVENTS, rr.TextLog(text, level=level))
 
     def _log_phase(self, ev: Event) -> None:
         self._at(self._sec(ev.t_ns))
-        state = "rest" if ev.kind == "rest" else f"{_trial_label(ev)} {_PHASE_NAMES[ev.kind]}"
+        label = bp.trial_label(ev.posture, ev.frequency_hz, ev.repeat)
+        state = "rest" if ev.kind == "rest" else f"{label} {_PHASE_NAMES[ev.kind]}"
         self._log(bp.PHASE, rr.StateChange(state=state))
 
     def _log_trial_doc(self) -> None:
@@ -506,7 +497,7 @@ class Dashboard:
     def _log_exposure(self, ev: Event) -> None:
         self._at(self._sec(ev.t_ns))
         for key, value in (ev.extra or {}).items():
-            if key in _EXPOSURE_SERIES and isinstance(value, (int, float)) \
+            if key in bp.EXPOSURE_SERIES and isinstance(value, (int, float)) \
                     and not isinstance(value, bool):
                 self._log(f"{bp.EXPOSURE}/{key}", rr.Scalars(float(value)))
 
@@ -573,7 +564,3 @@ def _raise(exc: Exception) -> None:
 def _fmt(x: float | None, spec: str) -> str:
     return "?" if x is None else format(x, spec)
 
-
-def _trial_label(ev: Event) -> str:
-    repeat = "?" if ev.repeat is None else ev.repeat
-    return f"{ev.posture or '?'} {_fmt(ev.frequency_hz, 'g')} Hz #{repeat}"

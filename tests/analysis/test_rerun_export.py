@@ -68,6 +68,11 @@ def test_export_roundtrip(session_path: Path, tmp_path: Path) -> None:
     _, texts = rrd.column("/events", "TextLog:text")
     assert texts[0] == "prompt a0 2 Hz #1"
     assert texts[-1] == "note — all done"
+    # exposure readings are plotted, not logged; their attempt counter is not a series
+    assert not any(t.startswith("exposure") for t in texts)
+    _, vdv = rrd.column("/exposure/vdv_total_m_s175", "Scalars:scalars")
+    assert vdv == [1.0, 2.0]
+    assert not any(name.startswith("/exposure/attempt") for name in rrd.timed.column_names)
 
     # per-trial estimates at the end of each hold
     te, vals = rrd.column("/estimates/lockin/forehead", "Scalars:scalars")
