@@ -384,6 +384,13 @@ def _mean_sd_ci(x: np.ndarray, digits: int = 3) -> str:
     return f"{sr.sig(float(np.mean(x)), digits)}{sd}{ci}"
 
 
+def _head_lockin_peaks(g: GroupAnalysis, posture: str) -> pd.DataFrame:
+    """Each subject's head peak of ``posture`` by lock-in: the rows the report's peak
+    frequencies and band-edge marks come from."""
+    sp = g.subject_peaks
+    return sp[(sp.posture == posture) & (sp.location == "head") & (sp.estimator == "lockin")]
+
+
 def _peaks_table(g: GroupAnalysis) -> pd.DataFrame:
     sp = g.subject_peaks[g.subject_peaks.location == "head"]
     rows = []
@@ -392,7 +399,7 @@ def _peaks_table(g: GroupAnalysis) -> pd.DataFrame:
         for est in ESTIMATORS:
             x = sp[(sp.posture == post) & (sp.estimator == est)]
             row[f"peak STHT, {sr.EST_LABEL[est]}"] = _mean_sd_ci(x.peak.to_numpy(float))
-        x = sp[(sp.posture == post) & (sp.estimator == "lockin")]
+        x = _head_lockin_peaks(g, post)
         edge = int(x.at_band_edge.astype(bool).sum())
         row["frequency of peak (Hz), lock-in"] = (
             _mean_sd_ci(x.resonance_hz.to_numpy(float), 2)
@@ -522,8 +529,7 @@ def _model_table(m: pd.DataFrame) -> pd.DataFrame:
 def _plain_summary(g: GroupAnalysis) -> str:
     t = g.tests[(g.tests.location == "head")].set_index(["posture", "estimator"])
     parts = [f"{g.n_subjects} subjects, protocol {html.escape(g.protocol or '?')}."]
-    a0 = g.subject_peaks[(g.subject_peaks.posture == "a0") & (g.subject_peaks.location == "head")
-                         & (g.subject_peaks.estimator == "lockin")]
+    a0 = _head_lockin_peaks(g, "a0")
     if len(a0):
         parts.append(f"Without backrest (a0) the head STHT peaked at "
                      f"{sr.sig(a0.peak.mean(), 3)} ± {sr.sig(a0.peak.std(), 2)} (lock-in, "
@@ -542,8 +548,7 @@ def _plain_summary(g: GroupAnalysis) -> str:
         ci = (f", 95 % CI {sr.fixed(r.reduction_ci_low)} to {sr.fixed(r.reduction_ci_high)} %"
               if math.isfinite(r.reduction_ci_low) else "")
         study = (f"; study method {sr.fixed(s.mean_reduction_pct)} %" if s is not None else "")
-        sp = g.subject_peaks
-        pk = sp[(sp.posture == post) & (sp.location == "head") & (sp.estimator == "lockin")]
+        pk = _head_lockin_peaks(g, post)
         n_edge = int(pk.at_band_edge.astype(bool).sum())
         edge = (f"; its peak lies at the edge of the tested band in {n_edge} of {len(pk)} "
                 "subjects, so this compares the largest values measured, not resonances"

@@ -538,6 +538,18 @@ def parse_rig_file(path: str | Path) -> list[SensorSpec]:
     return specs
 
 
+def parse_rig_spec(spec: str) -> list[SensorSpec] | None:
+    """The sensors of a rig file, or None for ``sim`` / ``sim:SEED``; opens no sensor.
+
+    Raises ``RigError`` naming the key and the reason.
+    """
+    if spec == "sim" or spec.startswith("sim:"):
+        if spec != "sim" and not spec[4:].isdigit():
+            raise RigError(f"{spec}: expected sim or sim:SEED with an integer SEED")
+        return None
+    return parse_rig_file(spec)
+
+
 def load_rig(spec: str, clock: Clock, *, world: SimWorld | None = None) -> Rig:
     """Open the rig of ``spec``: a rig TOML file, ``sim`` or ``sim:SEED``.
 
@@ -545,16 +557,13 @@ def load_rig(spec: str, clock: Clock, *, world: SimWorld | None = None) -> Rig:
     ``SimWorld`` when none is given; the CLI injects one with model physics). Raises
     ``RigError`` for a bad file, a sensor that cannot be opened or a wrong device id.
     """
-    if spec == "sim" or spec.startswith("sim:"):
-        if spec != "sim" and not spec[4:].isdigit():
-            raise RigError(f"{spec}: expected sim or sim:SEED with an integer SEED")
+    specs = parse_rig_spec(spec)
+    if specs is None:
         if world is None:
             from daq.sim import SimWorld
 
             world = SimWorld(clock, subject_seed=None if spec == "sim" else int(spec[4:]))
         specs = [SensorSpec(p, f"sim://{p}", world.rate_hz) for p in PLACEMENTS]
-    else:
-        specs = parse_rig_file(spec)
     sensors: dict[str, Sensor] = {}
     try:
         for s in specs:

@@ -56,16 +56,11 @@ def _progress(item: StreamItem, t0_ns: int = 0) -> None:
 
 
 def _check_rig_spec(spec: str) -> None:
-    """Check the rig file (or sim spec) without opening any sensor."""
-    from daq.cli.wiring import parse_sim_spec
-    from daq.rig import RigError, parse_rig_file
+    """Check the rig file (or sim spec) as ``load_rig`` does, without opening any sensor."""
+    from daq.rig import RigError, parse_rig_spec
 
-    if parse_sim_spec(spec) is not False:
-        return
-    if spec == "sim" or spec.startswith("sim:"):
-        raise fail(f"--rig: {spec}: expected sim or sim:SEED with an integer SEED")
     try:
-        parse_rig_file(spec)
+        parse_rig_spec(spec)
     except RigError as exc:
         raise fail(f"--rig: {exc}") from None
 

@@ -109,9 +109,9 @@ class SessionWriter:
             except OSError as exc:  # nothing recorded yet, so nothing to be readable
                 raise SessionWriteError(
                     f"cannot create {self._name}: {exc.strerror or exc}") from exc
+        else:
+            self._file = path  # type: ignore[assignment]
         try:
-            if not self._owns_file:
-                self._file = path  # type: ignore[assignment]
             self._mcap = Writer(
                 self._file, chunk_size=CHUNK_SIZE_BYTES, compression=CompressionType.ZSTD
             )
