@@ -1,4 +1,4 @@
-"""The published study's own results (``shared/docs/study.md``; its data are not public).
+"""The published study's own results (``docs/study.md``; its data are not public).
 
 Shown beside a cohort's results for plausibility, never used in a computation.
 """

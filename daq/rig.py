@@ -364,7 +364,7 @@ class Sensor:
         rsw: int | None = None,
         calibrate_s: float | None = None,
     ) -> list[ConfigCheck]:
-        """Write settings, save them, and read every one back (``witmotion.md`` timing).
+        """Write settings, save them, and read every one back (``docs/witmotion.md`` timing).
 
         Bad values raise ``ValueError`` before anything is sent. A baud change switches the
         host side right after the BAUD write and sends SAVE at the new speed. Returns one

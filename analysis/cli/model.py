@@ -186,7 +186,7 @@ def optimize_cmd(
     params_file: _PARAMS = None,
     sets: _SET = None,
 ) -> None:
-    """Backrest (K, C) in the box of model.md minimising peak STHT or the area under it."""
+    """Backrest (K, C) in the box of docs/model.md minimising peak STHT or the area under it."""
     result = m.optimize(objective.value, _parameters(params_file, sets))
     if fmt is TextJson.json:
         typer.echo(json.dumps(result.to_dict(), indent=2))

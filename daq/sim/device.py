@@ -1,7 +1,7 @@
 """A simulated WT9011G4K: WIT bytes for a ``SimWorld`` placement, and its command handling.
 
 The device emits the output ticks due up to ``clock.now_ns()`` in whole numpy blocks. Its
-behaviour follows ``witmotion.md``: content per RSW, output rate per RRATE, a baud budget
+behaviour follows ``docs/witmotion.md``: content per RSW, output rate per RRATE, a baud budget
 that silently lowers the delivered rate, writes accepted only within 10 s of an unlock,
 settings that survive a reboot only if saved, register reads answered with 0x5F (or 0x71
 in the 20-byte packet framing).
@@ -44,7 +44,7 @@ class DeviceSettings:
     rsw: int = 0x0002  #: acceleration only: the study's content at 1.6 kHz
     rate_hz: float = 1600.0  #: configured output rate, Hz (0 = off)
     baud: int = 921600
-    #: digital low-pass code (witmotion.md 0x1F): the factory default, 21 Hz
+    #: digital low-pass code (docs/witmotion.md, 0x1F): the factory default, 21 Hz
     bandwidth_code: int = cmd.BANDWIDTH_CODES[round(DEFAULT_BANDWIDTH_HZ)]
     calsw: int = 0
 

@@ -1,12 +1,12 @@
 """WIT codec of the WT9011G4K: a streaming, vectorised decoder and the frame encoders.
 
-Two framings share the ``0x55`` header byte (see ``shared/docs/witmotion.md``):
+Two framings share the ``0x55`` header byte (see ``docs/witmotion.md``):
 
 - 11-byte standard frames ``55 TYPE d0..d7 SUM`` (UART), TYPE 0x50-0x5A and 0x5F;
 - 20-byte packets ``55 61`` + nine int16 and register replies ``55 71 regL regH`` + eight
   registers (BLE / USB-C). These carry no checksum, so only range checks guard them.
 
-Resync follows the rule of ``witmotion.md``: a candidate is a 0x55 followed by a known TYPE;
+Resync follows the rule of ``docs/witmotion.md``: a candidate is a 0x55 followed by a known TYPE;
 a valid candidate claims its bytes, an invalid one costs ONE byte. Where valid candidates
 overlap (only in corrupted data) the one whose end lands on the start of another valid
 frame ("anchored") wins, then a checksummed frame wins over an unchecked packet, then the

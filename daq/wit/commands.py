@@ -1,6 +1,6 @@
 """WIT command encoder: every command is the five bytes ``FF AA <reg> <valL> <valH>``.
 
-The caller owns the timing rules of ``witmotion.md``: unlock, wait >= 50 ms, write, wait
+The caller owns the timing rules of ``docs/witmotion.md``: unlock, wait >= 50 ms, write, wait
 50-100 ms, save; writes lock again 10 s after an unlock; read back to verify.
 """
 

@@ -1,4 +1,4 @@
-"""Scaling of WIT raw int16 values to physical units (see shared/docs/witmotion.md)."""
+"""Scaling of WIT raw int16 values to physical units (see docs/witmotion.md)."""
 
 from __future__ import annotations
 

@@ -25,7 +25,7 @@ from analysis.iso2631 import (
 )
 from analysis.signals import lockin
 
-# ISO 2631-1 table values of |Wk| at nominal band centres (measurement.md).
+# ISO 2631-1 table values of |Wk| at nominal band centres (docs/measurement.md).
 CHECK = [(0.5, 0.418), (1.0, 0.482), (2.0, 0.531), (4.0, 0.967), (5.0, 1.039),
          (6.3, 1.054), (8.0, 1.036)]
 FS = 1600.0

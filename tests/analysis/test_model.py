@@ -28,7 +28,7 @@ NOMINAL = nominal_parameters()
 
 
 def _matrix(p: ModelParams, prefix: str, contacts: frozenset[int]) -> np.ndarray:
-    """K or C written out from model.md, contacts absent from the posture zeroed."""
+    """K or C written out from docs/model.md, contacts absent from the posture zeroed."""
     g = {n: getattr(p, prefix + n) for n in ("12", "23", "34", "24", "40")}
     c = [getattr(p, f"{prefix}{i}0") if i in contacts else 0.0 for i in (1, 2, 3)]
     return np.array(

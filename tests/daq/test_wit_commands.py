@@ -1,4 +1,4 @@
-"""Command encoder: byte-exact against the register table of witmotion.md."""
+"""Command encoder: byte-exact against the register table of docs/witmotion.md."""
 
 from __future__ import annotations
 
