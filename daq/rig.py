@@ -36,8 +36,8 @@ from daq.clock import Clock
 from daq.stream import PLACEMENTS, Health, RawChunk, SampleBatch, StreamItem
 from daq.timing import ClockModel
 from daq.transports import SCHEMES, Transport, TransportError, open_transport
-from daq.wit import Decoder, RegisterReply
 from daq.wit import commands as cmd
+from daq.wit.decoder import Decoder, RegisterReply
 
 if TYPE_CHECKING:
     from daq.sim import SimWorld

@@ -25,8 +25,8 @@ from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.rig import RigError, Sensor, gravity_direction
 from daq.stream import Health
 from daq.transports import Transport, TransportError, open_transport
-from daq.wit import Decoder, framing_of
 from daq.wit import commands as cmd
+from daq.wit.decoder import Decoder, framing_of
 
 #: bauds tried by ``daq probe``, most likely first (the study's speeds, then the factory one)
 PROBE_BAUDS = (921600, 460800, 230400, 115200, 9600, 57600, 38400, 19200, 4800)

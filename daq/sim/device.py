@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 
 from daq.sim.world import DEFAULT_BANDWIDTH_HZ, Fault, SimWorld
 from daq.stream import PLACEMENTS
-from daq.wit import codec
 from daq.wit import commands as cmd
+from daq.wit.frames import encode_packet61, encode_reply5f, encode_reply71, encode_standard
 from daq.wit.units import ANGLE_FULL_SCALE_DEG, GYRO_FULL_SCALE_DPS_DEFAULT, RAW_FULL_SCALE
 
 UNLOCK_WINDOW_S = 10.0  #: writes are accepted this long after an unlock, s
@@ -275,7 +275,7 @@ class SimDevice:
         if self.framing == "packet":
             raw9 = np.empty((n, 9), dtype=np.int16)
             raw9[:, 0:3], raw9[:, 3:6], raw9[:, 6:9] = acc, gyro, ang
-            frames = np.frombuffer(codec.encode_packet61(raw9), dtype=np.uint8).reshape(n, 20)
+            frames = np.frombuffer(encode_packet61(raw9), dtype=np.uint8).reshape(n, 20)
             frames = frames.copy()
             frames[corrupt, 1] ^= 0x20  # a damaged type byte: the decoder must resync
             return frames.tobytes()
@@ -295,7 +295,7 @@ class SimDevice:
                 raw4[:, :3] = np.rint(w.rotation[p].T @ np.array([200.0, 0.0, -450.0]))
             elif ftype == 0x59:
                 raw4[:] = _quaternion_raw(w.rotation[p])
-            parts.append(np.frombuffer(codec.encode_standard(ftype, raw4),
+            parts.append(np.frombuffer(encode_standard(ftype, raw4),
                                        dtype=np.uint8).reshape(n, 11))
         if not parts:
             return b""
@@ -418,8 +418,8 @@ class SimDevice:
 
     def _reply(self, first: int) -> bytes:
         if self.framing == "packet":
-            return codec.encode_reply71(first, [self.register(first + i) for i in range(8)])
-        return codec.encode_reply5f(first, [self.register(first + i) for i in range(4)])
+            return encode_reply71(first, [self.register(first + i) for i in range(8)])
+        return encode_reply5f(first, [self.register(first + i) for i in range(4)])
 
 
 def _fault_end_ns(f: Fault) -> float:

@@ -1,27 +1,2 @@
-"""WIT protocol of the WT9011G4K: decoder, frame encoders, commands and unit scaling."""
-
-from daq.wit.codec import (
-    Decoded,
-    Decoder,
-    DecoderStats,
-    Frames,
-    RegisterReply,
-    encode_packet61,
-    encode_reply5f,
-    encode_reply71,
-    encode_standard,
-    framing_of,
-)
-
-__all__ = [
-    "Decoded",
-    "Decoder",
-    "DecoderStats",
-    "Frames",
-    "RegisterReply",
-    "encode_packet61",
-    "encode_reply5f",
-    "encode_reply71",
-    "encode_standard",
-    "framing_of",
-]
+"""The WT9011G4K's WIT protocol: units, frames, the resync scanner, the decoder, the host
+commands and the register driver, one module each (``docs/architecture.md``)."""

@@ -9,7 +9,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from daq.wit.codec import Decoder, encode_standard
+from daq.wit.decoder import Decoder
+from daq.wit.frames import encode_standard
 
 FLOOR = 50.0
 GOAL = 100.0

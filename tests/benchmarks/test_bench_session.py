@@ -26,7 +26,7 @@ from mcap.reader import make_reader
 
 from daq.session import SessionWriter, open_session
 from daq.stream import PLACEMENTS, Event, Health, RawChunk, SampleBatch, StreamItem
-from daq.wit.codec import encode_standard
+from daq.wit.frames import encode_standard
 
 RATE_HZ = 1600.0
 DT_NS = 625_000

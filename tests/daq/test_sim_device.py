@@ -10,7 +10,7 @@ import pytest
 from daq.clock import SimulatedClock
 from daq.sim import SimDevice, SimWorld
 from daq.wit import commands as cmd
-from daq.wit.codec import Decoder
+from daq.wit.decoder import Decoder
 
 
 def world(seed: int = 1) -> SimWorld:

@@ -20,7 +20,7 @@ from daq.clock import SystemClock
 from daq.sim import SimDevice, SimWorld
 from daq.sim.pty import PtyDevice
 from daq.wit import commands as cmd
-from daq.wit.codec import Decoder, RegisterReply
+from daq.wit.decoder import Decoder, RegisterReply
 
 _LAUNCH = "from daq.cli import app; app()"
 

@@ -10,7 +10,7 @@ from daq.sim import SimWorld
 from daq.transports import TransportError, open_transport
 from daq.transports.sim import MAX_READ_BYTES, SimTransport
 from daq.wit import commands as cmd
-from daq.wit.codec import Decoder
+from daq.wit.decoder import Decoder
 
 
 def make() -> tuple[SimulatedClock, SimWorld]:

@@ -12,7 +12,8 @@ import pytest
 from daq.clock import SimulatedClock
 from daq.transports import TransportError, open_transport
 from daq.transports.ble import NOTIFY_UUID, WRITE_UUID, BleTransport
-from daq.wit import Decoder, encode_packet61
+from daq.wit.decoder import Decoder
+from daq.wit.frames import encode_packet61
 
 
 class FakeClient:

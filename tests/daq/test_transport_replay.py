@@ -9,7 +9,8 @@ import pytest
 
 from daq.clock import SimulatedClock
 from daq.transports import TransportError, open_transport
-from daq.wit import Decoder, encode_standard
+from daq.wit.decoder import Decoder
+from daq.wit.frames import encode_standard
 
 
 def test_raw_capture_replays_every_byte(tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daq.wit.codec import encode_reply5f, encode_standard
+from daq.wit.frames import encode_reply5f, encode_standard
 
 RATE_HZ = 1600.0
 SECONDS = 3.0

@@ -9,15 +9,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from daq.wit import codec
-from daq.wit.codec import (
-    Decoder,
+from daq.wit import decoder as wdecoder
+from daq.wit import scan as wscan
+from daq.wit.decoder import Decoder, framing_of
+from daq.wit.frames import (
     Frames,
     encode_packet61,
     encode_reply5f,
     encode_reply71,
     encode_standard,
-    framing_of,
 )
 
 STD_TYPES = [*range(0x50, 0x5B), 0x5F]
@@ -319,8 +319,8 @@ def test_lattice_search_finds_what_the_careful_search_finds(
     seed: int, pattern: list[int], ticks: int, damage: int
 ) -> None:
     buf = np.frombuffer(_tick_stream(seed, pattern, ticks, damage), dtype=np.uint8)
-    fast = codec._find(buf)
-    careful = codec._careful(buf, np.flatnonzero(buf == 0x55))
+    fast = wscan._find(buf)
+    careful = wscan._careful(buf, np.flatnonzero(buf == 0x55))
     assert fast.starts.tolist() == careful.starts.tolist()
     assert fast.lens.tolist() == careful.lens.tolist()
     assert fast.bad_sum.tolist() == careful.bad_sum.tolist()
@@ -333,7 +333,7 @@ def _decode_samples(chunks: list[bytes], periodic: bool) -> tuple[Frames, dict[s
     cols: dict[str, list[float]] = {}
     with pytest.MonkeyPatch.context() as mp:
         if not periodic:
-            mp.setattr(codec, "_acc_lattice", lambda types: None)
+            mp.setattr(wdecoder, "_acc_lattice", lambda types: None)
         for c in [*chunks, None]:
             out = dec.feed(c) if c is not None else dec.flush()
             parts.append(out.frames)
@@ -380,22 +380,24 @@ def _lookalike_stream(seed: int, pattern: list[int], ticks: int, damage: int) ->
 
 def _decode_everything(
     chunks: list[bytes], block: int | None
-) -> tuple[Frames, dict[str, list[float]], list[codec.RegisterReply], codec.DecoderStats]:
+) -> tuple[Frames, dict[str, list[float]], list[wdecoder.RegisterReply], wdecoder.DecoderStats]:
     """Everything a decoder reports for ``chunks``, with the fast paths at work in blocks of
     ``block`` frames, or (``block=None``) all turned off: no lattice words, types, samples or
     counts, no in-place compaction, and blocks of a handful of frames."""
     dec = Decoder()
     parts: list[Frames] = []
     cols: dict[str, list[float]] = {}
-    replies: list[codec.RegisterReply] = []
+    replies: list[wdecoder.RegisterReply] = []
     with pytest.MonkeyPatch.context() as mp:
         if block is None:
-            mp.setattr(codec, "_back_to_back", lambda starts, lens: False)
-            mp.setattr(codec, "_acc_lattice", lambda types: None)
-            mp.setattr(codec, "_MAX_MOVES", -1)
-            mp.setattr(codec, "_BLOCK", 5)
+            mp.setattr(wscan, "_back_to_back", lambda starts, lens: False)
+            mp.setattr(wdecoder, "_acc_lattice", lambda types: None)
+            mp.setattr(wscan, "_MAX_MOVES", -1)
+            mp.setattr(wscan, "_BLOCK", 5)
+            mp.setattr(wdecoder, "_BLOCK", 5)
         else:
-            mp.setattr(codec, "_BLOCK", block)
+            mp.setattr(wscan, "_BLOCK", block)
+            mp.setattr(wdecoder, "_BLOCK", block)
         dec.expect_read(0x03)
         for c in [*chunks, None]:
             out = dec.feed(c) if c is not None else dec.flush()
@@ -412,7 +414,7 @@ def _decode_everything(
     st.lists(st.sampled_from([0x51, 0x52, 0x53, 0x54, 0x59, 0x5F]), min_size=1, max_size=5),
     st.integers(0, 300), st.integers(0, 4), st.booleans(),
     st.lists(st.integers(0, 20000), max_size=5),
-    st.sampled_from([7, 64, codec._BLOCK]),
+    st.sampled_from([7, 64, wscan._BLOCK]),
 )
 def test_fast_paths_equal_the_general_ones(
     seed: int, pattern: list[int], ticks: int, damage: int, lookalikes: bool, cuts: list[int],
@@ -441,8 +443,8 @@ def test_compact_equals_boolean_indexing(n: int, drops: list[int]) -> None:
     keep = np.ones(n, dtype=bool)
     keep[[d for d in drops if d < n]] = False
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(codec, "_BLOCK", 4)  # arrays this small are otherwise simply gathered
-        assert codec._compact(a.copy(), keep).tolist() == a[keep].tolist()
+        mp.setattr(wscan, "_BLOCK", 4)  # arrays this small are otherwise simply gathered
+        assert wscan._compact(a.copy(), keep).tolist() == a[keep].tolist()
 
 def test_periodic_samples_carry_the_latest_of_a_type_sent_twice_per_tick() -> None:
     # Ticks of 0x51 0x52 0x52 0x53; the read ends just after a tick's first 0x52, so the
