@@ -87,8 +87,6 @@ class Decoded:
         return int(self.samples["ax"].shape[0])
 
 
-
-
 class Decoder:
     """Streaming decoder of WIT bytes (both framings); keep one per sensor stream."""
 
@@ -284,7 +282,6 @@ def _acc_lattice(types: NDArray[np.uint8]) -> tuple[int, int] | None:
     if not np.array_equal(types[p:], types[:-p]):
         return None
     return r0, p
-
 
 
 def framing_of(data: bytes) -> Framing | None:

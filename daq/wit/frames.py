@@ -103,10 +103,6 @@ def encode_reply71(reg: int, values8: ArrayLike) -> bytes:
     return bytes((HEADER, TYPE_REPLY_BLE)) + words.tobytes()
 
 
-
-
-
-
 #: Frame table columns by frame type, in table order.
 TYPE_COLUMNS: dict[int, tuple[str, ...]] = {
     TYPE_TIME: ("year", "month", "day", "hour", "minute", "second", "ms"),
