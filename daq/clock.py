@@ -1,7 +1,9 @@
-"""Session clocks: the host monotonic clock, or a simulated one for tests and ``--fast`` runs.
+"""The session clock: what every time in a session is on, in integer ns.
 
-Everything that waits or stamps time takes a ``Clock``, so a 3-hour session can be simulated in
-seconds and no test sleeps.
+The host monotonic clock on a real rig (``SystemClock``), a simulated one in tests and
+``--fast`` runs (``SimulatedClock``). Everything that waits or stamps time takes a ``Clock``,
+so a 3-hour session can be simulated in seconds and no test sleeps. (When each *sample* of a
+sensor was taken is another matter: ``daq.sample_times`` rebuilds that on this clock.)
 """
 
 from __future__ import annotations
@@ -19,6 +21,10 @@ class Clock(Protocol):
         """Wait ``seconds`` of session time."""
         ...
 
+    def sleep_ns(self, ns: int) -> None:
+        """Wait ``ns`` nanoseconds of session time (a simulated clock lands on it exactly)."""
+        ...
+
 
 class SystemClock:
     """Host monotonic clock (``time.monotonic_ns``)."""
@@ -29,6 +35,9 @@ class SystemClock:
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             time.sleep(seconds)
+
+    def sleep_ns(self, ns: int) -> None:
+        self.sleep(ns / 1e9)
 
 
 class SimulatedClock:
@@ -43,6 +52,10 @@ class SimulatedClock:
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             self._now += round(seconds * 1e9)
+
+    def sleep_ns(self, ns: int) -> None:
+        if ns > 0:
+            self._now += int(ns)
 
     def advance_ns(self, ns: int) -> None:
         self._now += int(ns)

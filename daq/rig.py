@@ -2,7 +2,7 @@
 
 A ``Sensor`` turns the reads of one transport into stream items: every read as a ``RawChunk``
 (the truth, kept for re-decoding) and the decoded samples as ``SampleBatch``es of 10-100 ms
-whose times come from the sensor's ``ClockModel``. It also watches its own health and says,
+whose times come from the sensor's ``SampleTimeModel``. It also watches its own health and says,
 in an operator's words, what is wrong: a rate below the configured one, rising checksum
 failures, silence (with a guess at why), a disconnect.
 
@@ -33,8 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daq.clock import Clock
+from daq.sample_times import SampleTimeModel
 from daq.stream import PLACEMENTS, Health, RawChunk, SampleBatch, StreamItem
-from daq.timing import ClockModel
 from daq.transports import SCHEMES, Transport, TransportError, open_transport
 from daq.wit import commands as cmd
 from daq.wit.decoder import Decoder, RegisterReply
@@ -88,7 +88,7 @@ def gravity_direction(ax: float, ay: float, az: float) -> str:
 
 
 class Sensor:
-    """One sensor of the rig: its transport, decoder, clock model and health.
+    """One sensor of the rig: its transport, decoder, sample-time model and health.
 
     ``configured_hz`` is the rate the sensor should deliver; ``device_id`` (24 hex digits)
     is checked by ``check_device_id``. ``clock`` defaults to the transport's clock.
@@ -111,7 +111,7 @@ class Sensor:
         self.device_id = device_id
         self.clock: Clock = clock if clock is not None else transport.clock
         self.decoder = Decoder(gyro_full_scale_dps)
-        self.clock_model = ClockModel(self.configured_hz)
+        self.sample_times = SampleTimeModel(self.configured_hz)
         self.auto_reconnect = auto_reconnect
         self._min_batch = max(1, math.ceil(0.010 * self.configured_hz))
         self._max_batch = max(1, math.floor(0.100 * self.configured_hz))
@@ -174,7 +174,7 @@ class Sensor:
             which = np.searchsorted(ends, frame_end, side="left")
             n_per_read = np.bincount(which, minlength=len(reads))
             t_reads = np.fromiter((t for t, _ in reads), dtype=np.int64, count=len(reads))
-            self._pending_t.append(self.clock_model.update(t_reads, n_per_read))
+            self._pending_t.append(self.sample_times.update(t_reads, n_per_read))
             self._pending_cols.append(dec.samples)
         items += self._batches(final=False)
         return items
@@ -237,7 +237,7 @@ class Sensor:
         """Health now, with a warning in operator's words when something is wrong."""
         now = self.clock.now_ns()
         stats = self.decoder.stats
-        model = self.clock_model
+        model = self.sample_times
         delivered = model.delivered_hz(now) if model.samples else 0.0
         connected = self.transport.connected
         errors, drops = stats.checksum_errors, model.suspected_drops

@@ -43,7 +43,7 @@ class RawChunk:
 class SampleBatch:
     """A batch of decoded samples of one sensor (10-100 ms), as column arrays.
 
-    ``t_ns`` holds the per-sample times rebuilt by the clock model (``daq.clock``);
+    ``t_ns`` holds the per-sample times rebuilt by the sample-time model (``daq.sample_times``);
     ``first_index`` is the index of the first sample in the sensor's stream since the
     session started, so consecutive batches of one sensor tile the index range.
     """
@@ -86,7 +86,7 @@ class Health:
     frames: int  #: valid frames since start
     checksum_errors: int  #: since start
     skipped_bytes: int  #: since start
-    suspected_drops: int  #: since start, from the clock model
+    suspected_drops: int  #: since start, from the sample-time model
     connected: bool
     battery_v: float | None = None
     message: str = ""  #: a warning in words an operator understands, or ""

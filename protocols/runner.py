@@ -260,11 +260,7 @@ class Runner:
     def step(self) -> None:
         """One tick: wait, poll and publish, take commands, advance the state."""
         wait_ns = self._wait_ns(self.clock.now_ns())
-        advance = getattr(self.clock, "advance_ns", None)
-        if callable(advance):  # whole nanoseconds: a step lands exactly on its deadline
-            advance(wait_ns)
-        else:
-            self.clock.sleep(wait_ns / 1e9)
+        self.clock.sleep_ns(wait_ns)  # whole nanoseconds: a step lands exactly on its deadline
         now = self.clock.now_ns()
         for item in self.rig.poll():
             self.bus.publish(item)

@@ -40,7 +40,7 @@ class Watchdog:
 
     def samples(self, placement: str, t_last_ns: int, now_ns: int) -> None:
         """Note that ``placement`` delivered samples (last one at ``t_last_ns``) at ``now_ns``."""
-        # Arrival time, not sample time: a sensor whose clock model lags is not stalled.
+        # Arrival time, not sample time: a sensor whose sample-time model lags is not stalled.
         self._last_sample_ns[placement] = now_ns
 
     def health(self, h: Health) -> None:

@@ -141,7 +141,7 @@ def probe(url: str, clock: Clock, seconds: float = 3.0) -> ProbeResult:
         start = clock.now_ns()
         while clock.now_ns() - start < seconds * 1e9 and transport.connected:
             meter.poll(0.05)
-        res.delivered_hz = meter.clock_model.delivered_hz(clock.now_ns())
+        res.delivered_hz = meter.sample_times.delivered_hz(clock.now_ns())
         if res.configured_hz and res.delivered_hz < 0.95 * res.configured_hz:
             res.problems.append(
                 f"delivers {res.delivered_hz:.0f} Hz of the {res.configured_hz:g} Hz configured: "

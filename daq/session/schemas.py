@@ -47,7 +47,7 @@ SAMPLES_ENCODING = "wbv.sample-batch.v2"
 PREVIEW_RATE_HZ = 50.0
 
 # Sample batch header: magic, first_index, n, number of columns, length of the names field.
-# Version 2 ("WSB2") stores t_ns as differences (the first one absolute): the clock model's
+# Version 2 ("WSB2") stores t_ns as differences (the first one absolute): the sample-time model's
 # times step by the same ~625000 ns, which zstd then packs to almost nothing, where absolute
 # int64 times cost ~3 bytes per sample. Version 1 ("WSB1", absolute times) is still read.
 _SB_MAGIC = b"WSB2"

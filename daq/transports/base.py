@@ -2,7 +2,7 @@
 
 A transport knows nothing about WIT frames; it only moves bytes and records, per read or
 notification, the session-clock time at which they arrived (``daq.clock``). Decoding and
-timing happen above it, in ``daq.rig.Sensor`` and ``daq.timing.ClockModel``.
+timing happen above it, in ``daq.rig.Sensor`` and ``daq.sample_times.SampleTimeModel``.
 """
 
 from __future__ import annotations

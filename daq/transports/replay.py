@@ -6,7 +6,7 @@
   session file at the recorded pace; ``&speed=max`` plays it as fast as possible.
 
 Reads are stamped with the recorded receive times shifted onto the session clock, so the
-clock model sees the original arrival pattern whatever the playback speed.
+sample-time model sees the original arrival pattern whatever the playback speed.
 """
 
 from __future__ import annotations

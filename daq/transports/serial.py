@@ -53,7 +53,7 @@ class SerialTransport(Transport):
         #: reads: at most 1/coalesce_s wake-ups a second (50, not the hundreds a read per
         #: arrival costs at 1.6 kHz), under the 50 ms the rig polls at. Each read is stamped
         #: when it returns, so a read's last frame is late by at most one device burst; the
-        #: clock model's lower-envelope fit absorbs that.
+        #: sample-time model's lower-envelope fit absorbs that.
         self._coalesce_s = coalesce_s
         self._queue: queue.Queue[Read] = queue.Queue()
         self._port: serial.Serial | None = None
@@ -69,7 +69,7 @@ class SerialTransport(Transport):
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f"cannot open {self.device}: {exc}") from None
         # bytes queued before we opened are of unknown age: they would only mislead the
-        # clock model, and nothing is recorded yet
+        # sample-time model, and nothing is recorded yet
         with contextlib.suppress(serial.SerialException, OSError):
             port.reset_input_buffer()
         self._port = port

@@ -1,4 +1,4 @@
-"""Four simulated sensors at 1.6 kHz: pty -> pyserial -> decoder -> clock model.
+"""Four simulated sensors at 1.6 kHz: pty -> pyserial -> decoder -> sample-time model.
 
 Figure: CPU of this (reading) process as % of one core, polling every 50 ms as the runner of
 a real session does; floor: under 10 %. Zero lost frames is proved, not inferred: each
@@ -106,7 +106,7 @@ def _run(rate: str, seconds: float) -> Run:
         for t in times:
             all_t = np.concatenate(t) if t else np.empty(0, np.int64)
             d = np.diff(all_t)
-            # the clock model settles over the first 2 s after a port opens (before any
+            # the sample-time model settles over the first 2 s after a port opens (before any
             # trial can start); from then on no gap may exceed 1.5 periods
             d = d[int(SETTLE_S * RATE_HZ):]
             gaps.append(float(d.max()) * RATE_HZ / 1e9 if d.size else float("inf"))
@@ -116,11 +116,11 @@ def _run(rate: str, seconds: float) -> Run:
             sent_bytes=[b for _, b, _ in sent],
             lost_bytes=[lost for _, _, lost in sent],
             got_bytes=[s.decoder.stats.bytes_seen for s in sensors],
-            got_samples=[s.clock_model.samples for s in sensors],
+            got_samples=[s.sample_times.samples for s in sensors],
             max_gap_periods=gaps,
             checksum_errors=sum(s.decoder.stats.checksum_errors for s in sensors),
             skipped_bytes=[s.decoder.stats.bytes_skipped for s in sensors],
-            suspected_drops=sum(s.clock_model.suspected_drops for s in sensors),
+            suspected_drops=sum(s.sample_times.suspected_drops for s in sensors),
         )
     finally:
         for s in sensors:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from daq.timing import ClockModel
+from daq.sample_times import SampleTimeModel
 
 
 def arrivals(
@@ -43,7 +43,8 @@ def arrivals(
     return t_host, counts.astype(np.int64), t_true[keep][ok]
 
 
-def feed(model: ClockModel, t_host: NDArray[np.int64], n: NDArray[np.int64]) -> NDArray[np.int64]:
+def feed(model: SampleTimeModel, t_host: NDArray[np.int64],
+         n: NDArray[np.int64]) -> NDArray[np.int64]:
     # about 20 polls a second, as the rig does
     out = []
     for block in np.array_split(np.arange(t_host.size), max(1, t_host.size // 25)):
@@ -54,7 +55,7 @@ def feed(model: ClockModel, t_host: NDArray[np.int64], n: NDArray[np.int64]) -> 
 def test_jittered_bursty_arrivals_give_steady_times_and_one_drop() -> None:
     rate = 1600.0 * (1 + 80e-6)  # the device crystal runs 80 ppm fast
     t_host, n, t_true = arrivals(rate, 20.0, drop_at=(16_000,))
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     t = feed(model, t_host, n)
     assert t.size == t_true.size
     assert model.suspected_drops == 1
@@ -80,7 +81,7 @@ def test_jittered_bursty_arrivals_give_steady_times_and_one_drop() -> None:
 
 def test_no_false_drops_without_loss() -> None:
     t_host, n, _ = arrivals(1600.0, 20.0, seed=7)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     assert model.suspected_drops == 0
     # within 0.2 %: the rate an operator reads must not be off by a read's worth of samples
@@ -92,7 +93,7 @@ def test_no_false_drops_without_loss() -> None:
 def test_rate_far_below_configured_is_not_taken_for_drops() -> None:
     # a part that silently fell back to 200 Hz while 1600 Hz was configured
     t_host, n, _ = arrivals(200.0, 10.0, seed=3)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     assert model.rate_hz == pytest.approx(200.0, rel=1e-3)
     assert model.delivered_hz() == pytest.approx(200.0, rel=0.005)
@@ -102,21 +103,21 @@ def test_rate_far_below_configured_is_not_taken_for_drops() -> None:
 def test_a_burst_of_lost_frames_counts_each_sample() -> None:
     lost = tuple(range(9_000, 9_005))
     t_host, n, _ = arrivals(1600.0, 12.0, drop_at=lost, seed=5)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     assert model.suspected_drops == 5
 
 
 def test_delivered_rate_falls_when_silent() -> None:
     t_host, n, _ = arrivals(1600.0, 3.0)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     assert model.delivered_hz(int(t_host[-1]) + 10_000_000_000) == 0.0
     # silent for the second half of the 5 s window: about half the rate
     assert model.delivered_hz(int(t_host[-1]) + 1_000_000_000, over_s=2.0) == pytest.approx(
         800.0, rel=0.05)
     with pytest.raises(ValueError, match="positive"):
-        ClockModel(0.0)
+        SampleTimeModel(0.0)
 
 
 def beating_reads(
@@ -149,7 +150,7 @@ def beating_reads(
 @pytest.mark.slow
 def test_beating_read_and_write_cadences_give_no_false_drops() -> None:
     t_host, n = beating_reads(600.0)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     t = feed(model, t_host, n)
     assert model.suspected_drops == 0
     settled = t[4 * 1600 :]
@@ -159,7 +160,7 @@ def test_beating_read_and_write_cadences_give_no_false_drops() -> None:
 @pytest.mark.parametrize("lost", [(40_000,), tuple(range(40_000, 40_003))])
 def test_beating_cadences_still_show_real_drops(lost: tuple[int, ...]) -> None:
     t_host, n = beating_reads(40.0, drop_at=lost)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     assert model.suspected_drops == len(lost)
 
@@ -169,7 +170,7 @@ def test_a_silence_shows_as_a_gap_at_once() -> None:
     # the gap must still show in the times within a fraction of a second
     lost = tuple(range(40_000, 40_000 + 2_400))
     t_host, n = beating_reads(40.0, drop_at=lost)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     t = feed(model, t_host, n)
     assert model.suspected_drops == pytest.approx(2_400, abs=2)
     gaps = np.diff(t)
@@ -185,7 +186,7 @@ def test_delivered_rate_is_not_biased_by_the_read_cadence(poll_s: float) -> None
     # the rig polls every 50 ms: dividing by host time would read about 1 % high or low
     rate = 1600.0 * (1 - 25e-6)
     t_host, n, _ = arrivals(rate, 12.0, poll_s=poll_s, seed=11)
-    model = ClockModel(1600.0)
+    model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     for now in (int(t_host[-1]), int(t_host[-1]) + int(poll_s * 0.9e9)):
         assert model.delivered_hz(now) == pytest.approx(rate, rel=5e-4)

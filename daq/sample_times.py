@@ -1,4 +1,4 @@
-"""Per-sensor clock model: sample times rebuilt from bursty host receive times.
+"""Per-sensor sample-time model: each sample's time rebuilt from bursty host receive times.
 
 WIT frames carry no counter and no timestamp; all the host knows is when each read returned
 (``t_host``) and how many samples it held. The last sample of a read cannot have arrived
@@ -48,7 +48,7 @@ def _lower_hull(x: FloatArray, y: FloatArray) -> list[int]:
     return hull
 
 
-class ClockModel:
+class SampleTimeModel:
     """Lower-envelope linear fit of host receive time against sample index, for one sensor.
 
     ``nominal_hz`` (the configured rate) is used only until the data span enough time
