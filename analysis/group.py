@@ -27,8 +27,8 @@ from scipy import stats
 
 from analysis import published
 from analysis import session_report as sr
-from analysis.iso2631 import VDV_ACTION, VDV_LIMIT
 from analysis.trials import LOCATIONS, AnalysisError, SessionAnalysis, analyze_session, merge
+from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT
 
 ESTIMATORS = ("peak_ratio", "lockin", "h1")
 #: The significance level the reports mark and discuss.

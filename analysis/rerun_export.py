@@ -28,11 +28,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
+from daq.dsp.signals import G_M_S2
 from daq.live import blueprint as bp
 from daq.live.curves import CurvePlot
 from daq.live.dashboard import series_styles
 
-G_M_S2 = 9.80665
 TIMELINE = "time"
 #: columns of one plotted group of a sensor, and their unit
 GROUPS: dict[str, tuple[tuple[str, ...], str]] = {

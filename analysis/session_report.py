@@ -22,8 +22,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from analysis.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
 from analysis.trials import LOCATIONS, SessionAnalysis
+from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
 
 #: One colour per posture, the same in every figure of the session and group reports.
 POSTURE_COLORS = {"a0": "black", "a1": "tab:red", "a2": "tab:blue", "a3": "tab:green",

@@ -21,10 +21,10 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
-from analysis import estimators, iso2631
-from analysis.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
+from daq.dsp import estimators, iso2631
+from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
+from daq.stream import HEAD_PLACEMENTS
 
-HEAD_PLACEMENTS = ("forehead", "backhead")
 #: Where STHT is reported: each head sensor, and ``head``, the mean of their two STHTs.
 LOCATIONS: tuple[str, ...] = (*HEAD_PLACEMENTS, "head")
 #: Every estimator in ``TrialResult.stht`` (``rms_ratio`` is a cross-check, in trials.csv only).
@@ -195,8 +195,8 @@ def analyze_trial(meta: dict[str, Any], windows: dict[str, Window]) -> TrialResu
         moved |= bool(rr.size > 2 and rr.max() > MOVEMENT_RATIO
                       * max(float(np.median(rr)), 1e-4 * G_M_S2))
     for est_name in STHT_ESTIMATORS:  # the study's head: the mean of the two sensors' STHT
-        res.stht[f"{est_name}/head"] = 0.5 * sum(res.stht[f"{est_name}/{p}"]
-                                                 for p in HEAD_PLACEMENTS)
+        res.stht[f"{est_name}/head"] = estimators.head_stht(res.stht[f"{est_name}/forehead"],
+                                                            res.stht[f"{est_name}/backhead"])
     if min(res.coherence.values()) < COHERENCE_MIN:
         res.flags.append("low_coherence")
     if moved:

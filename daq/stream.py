@@ -20,6 +20,8 @@ log = logging.getLogger(__name__)
 
 #: The four sensor placements of the rig, in the order used everywhere.
 PLACEMENTS: tuple[str, ...] = ("forehead", "backhead", "seat", "plate")
+#: The two head sensors; the study's head STHT is the mean of theirs (``daq.dsp.estimators``).
+HEAD_PLACEMENTS: tuple[str, ...] = ("forehead", "backhead")
 
 #: Column names and units of decoded samples. Absent columns are simply not in a batch.
 SAMPLE_UNITS: dict[str, str] = {

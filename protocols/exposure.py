@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from analysis.iso2631 import WeightingFilter
-from analysis.signals import G_M_S2
+from daq.dsp.iso2631 import WeightingFilter
+from daq.dsp.signals import G_M_S2
 
 #: Samples are weighted once this much record gives the seat's rate for the filter, ns.
 _RATE_FROM_NS = 1_000_000_000

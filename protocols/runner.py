@@ -25,8 +25,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from analysis.signals import drive_frequency, vertical_acceleration
 from daq.clock import Clock
+from daq.dsp.signals import drive_frequency, vertical_acceleration
 from daq.stream import Bus, Event, Health, SampleBatch, StreamItem
 from protocols.definition import Plan, Trial
 from protocols.definition import Protocol as ProtocolDef

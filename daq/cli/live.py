@@ -89,7 +89,7 @@ class LiveOptions:
 
 def lockin_estimator() -> Estimator:
     """``estimate(seat, head, t_s, f_hz) -> complex``: head/seat lock-in ratio at ``f_hz``."""
-    from analysis.signals import lockin_complex
+    from daq.dsp.signals import lockin_complex
 
     def estimate(seat: NDArray[np.float64], head: NDArray[np.float64], t_s: NDArray[np.float64],
                  f_hz: float) -> complex:

@@ -18,7 +18,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from daq.stream import PLACEMENTS, Event
+from daq.stream import HEAD_PLACEMENTS, PLACEMENTS, Event
 
 #: Timeline of every live entity: session-clock time as a duration.
 TIMELINE = "time"
@@ -38,7 +38,6 @@ EXPOSURE = "/exposure"  #: ``/exposure/<series>`` scalars from exposure events
 EVENTS = "/events"  #: TextLog of every event
 
 #: Sensors whose signal divided by the seat's is a seat-to-head transmissibility.
-HEAD_PLACEMENTS: tuple[str, ...] = ("forehead", "backhead")
 #: STHT locations: the study's head (mean of the two sensors' STHT) and each head sensor.
 LOCATIONS: tuple[str, ...] = ("head", *HEAD_PLACEMENTS)
 
@@ -250,7 +249,7 @@ def live_blueprint(postures: Sequence[str] = (), *, window_s: float = 8.0,
     )
 
 
-__all__ = ["ACCEL", "COLORS", "CURVES", "EVENTS", "EXPOSURE", "EXPOSURE_SERIES", "HEAD_PLACEMENTS",
+__all__ = ["ACCEL", "COLORS", "CURVES", "EVENTS", "EXPOSURE", "EXPOSURE_SERIES",
            "HEALTH", "LOCATIONS", "NAMES", "PHASE", "PLACEMENTS", "RUNNING", "STHT_LIVE",
            "STHT_TRIAL", "TIMELINE", "TRIAL", "WARN_KINDS", "accel_path", "curve_path",
            "event_line", "exposure_values", "live_blueprint", "trial_label"]

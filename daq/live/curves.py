@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from daq.live.blueprint import COLORS, HEAD_PLACEMENTS, NAMES
+from daq.live.blueprint import COLORS, NAMES
+from daq.stream import HEAD_PLACEMENTS
 
 #: the plot box in scene units (the view's y axis points down; the transform flips it)
 BOX_W, BOX_H = 100.0, 50.0

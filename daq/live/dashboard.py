@@ -32,17 +32,17 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
+from daq.dsp.estimators import head_stht
+from daq.dsp.signals import G_M_S2
 from daq.live import blueprint as bp
 from daq.live.card import CardState, Progress, trial_card
 from daq.live.curves import Curve, CurvePlot, LivePoint, model_at
-from daq.stream import PLACEMENTS, Event, Health, SampleBatch, StreamItem
+from daq.stream import HEAD_PLACEMENTS, PLACEMENTS, Event, Health, SampleBatch, StreamItem
 
 log = logging.getLogger(__name__)
 
-G_M_S2 = 9.80665
-
 #: ``estimate(seat, head, t_s, f_hz) -> complex`` head/seat transmissibility at the drive
-#: frequency; injected by the CLI from ``analysis.signals`` (``daq`` never imports ``analysis``).
+#: frequency; the CLI injects the lock-in of ``daq.dsp.signals`` (tests inject their own).
 Series = NDArray[np.float64]
 Estimator = Callable[[Series, Series, Series, float], complex]
 
@@ -75,15 +75,10 @@ def archive_recording(application_id: str, recording_id: str | None = None) -> r
     )
 
 
-def head_stht(forehead: float, backhead: float) -> float:
-    """The study's head STHT: the mean of the forehead's and the back of head's |STHT|."""
-    return 0.5 * (forehead + backhead)
-
-
 def stht_magnitudes(per_sensor: Mapping[str, complex]) -> dict[str, float]:
     """location -> |STHT|: each head sensor's, and the study's head when both are there."""
-    out = {p: abs(h) for p, h in per_sensor.items() if p in bp.HEAD_PLACEMENTS}
-    if all(p in out for p in bp.HEAD_PLACEMENTS):
+    out = {p: abs(h) for p, h in per_sensor.items() if p in HEAD_PLACEMENTS}
+    if all(p in out for p in HEAD_PLACEMENTS):
         return {"head": head_stht(out["forehead"], out["backhead"]), **out}
     return out
 
@@ -483,7 +478,7 @@ class Dashboard:
             return {}
         t_seat, v_seat = seat
         out: dict[str, complex] = {}
-        for head in bp.HEAD_PLACEMENTS:
+        for head in HEAD_PLACEMENTS:
             hs = self._hold_series(head)
             if hs is None or hs[0].shape[0] < 4:
                 continue

@@ -27,7 +27,9 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from daq.clock import Clock
-from daq.stream import PLACEMENTS
+from daq.dsp.signals import G_M_S2
+from daq.stream import HEAD_PLACEMENTS, PLACEMENTS
+from daq.wit.units import ACC_FULL_SCALE_G, RAW_FULL_SCALE
 
 if TYPE_CHECKING:
     from daq.sim.device import SimDevice
@@ -35,10 +37,8 @@ if TYPE_CHECKING:
 #: Head transmissibility: (posture, frequencies Hz) -> complex seat-to-head gain.
 Transmissibility = Callable[[str, NDArray[np.float64]], NDArray[np.complex128]]
 
-G_M_S2 = 9.80665  #: standard gravity, m/s²
 PLATE_AMPLITUDE_M = 0.003  #: plate displacement amplitude of the study, m
 RAMP_S = 1.5  #: exciter start-up and run-down time, s
-ACC_FULL_SCALE_G = 16.0
 #: Accelerometer noise density, µg/√Hz: consumer MEMS class (MPU-6050 400, ICM-42688 70,
 #: BMI270 160); the WT9011G4K's part is not documented, so a mid value.
 NOISE_DENSITY_UG_RTHZ = 150.0
@@ -53,7 +53,6 @@ FAULT_KINDS = ("artefact", "corrupt", "drop", "stall", "disconnect")
 DEFAULT_BANDWIDTH_HZ = 21.0
 
 _BLOCK = 16384  #: samples per seeded noise block
-_HEAD = ("forehead", "backhead")
 _TEMP_C = {"forehead": 33.0, "backhead": 33.5, "seat": 27.0, "plate": 24.0}
 
 
@@ -462,7 +461,7 @@ class SimWorld:
             if sensor is None:
                 return amp_g * np.sin(phase)
             return amp_g * np.abs(sensor) * np.sin(phase + np.angle(sensor))
-        if placement not in (*_HEAD, "head"):
+        if placement not in (*HEAD_PLACEMENTS, "head"):
             raise ValueError(f"unknown placement {placement!r}")
         gain = self._gains(seg, t)
         if sensor is not None:
@@ -609,5 +608,5 @@ class SimWorld:
 
 def quantise_g(a_g: NDArray[np.float64]) -> NDArray[np.int16]:
     """g -> int16 counts at ±16 g full scale, saturating like the part."""
-    c = np.rint(a_g * (32768.0 / ACC_FULL_SCALE_G))
+    c = np.rint(a_g * (RAW_FULL_SCALE / ACC_FULL_SCALE_G))
     return np.clip(c, -32768, 32767).astype(np.int16)

@@ -186,8 +186,8 @@ def test_seat_dose_over_the_whole_record_and_its_split() -> None:
     the samples (a restarted sensor), which restarts the weighting."""
     from types import SimpleNamespace
 
-    from analysis.iso2631 import weighting_response
     from analysis.trials import seat_exposure
+    from daq.dsp.iso2631 import weighting_response
 
     fs, f, amp = 400.0, 2.5, 3.0  # m/s²
     t = np.arange(int(120 * fs)) / fs

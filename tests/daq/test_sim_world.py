@@ -8,8 +8,9 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from daq.clock import SimulatedClock
+from daq.dsp.signals import G_M_S2
 from daq.sim import SimWorld
-from daq.sim.world import G_M_S2, PLATE_AMPLITUDE_M, SEAT_NOISE_G, quantise_g
+from daq.sim.world import PLATE_AMPLITUDE_M, SEAT_NOISE_G, quantise_g
 from daq.stream import PLACEMENTS
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from analysis.iso2631 import vdv, weighting_response, wk_weight
+from daq.dsp.iso2631 import vdv, weighting_response, wk_weight
 from protocols.exposure import ExposureGuard
 
 G = 9.80665

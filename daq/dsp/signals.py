@@ -1,7 +1,7 @@
 """Signal primitives: vertical acceleration of a patch, drive frequency, lock-in amplitude.
 
-Pure numpy/scipy, no I/O: used by the session analysis and by ``protocols`` (frequency lock,
-exposure guard) on live data.
+Pure numpy/scipy, no I/O: used on live data (the runner's frequency lock and exposure guard,
+the live dashboard) and by the session analysis.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
-#: Standard gravity, m/s².
+#: Standard gravity, m/s²: the one definition of g in the house.
 G_M_S2 = 9.80665
 
 FloatArray = NDArray[np.float64]

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from analysis import iso2631
-from analysis.iso2631 import (
+from daq.dsp import iso2631
+from daq.dsp.iso2631 import (
     SETTLE_S,
     WeightingFilter,
     crest_factor,
@@ -23,7 +23,7 @@ from analysis.iso2631 import (
     wk_magnitude,
     wk_weight,
 )
-from analysis.signals import lockin
+from daq.dsp.signals import lockin
 
 # ISO 2631-1 table values of |Wk| at nominal band centres (docs/measurement.md).
 CHECK = [(0.5, 0.418), (1.0, 0.482), (2.0, 0.531), (4.0, 0.967), (5.0, 1.039),

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
-from analysis.signals import lockin_complex
+from daq.dsp.signals import lockin_complex
 
 #: The estimators, in report order.
 ESTIMATORS: tuple[str, ...] = ("peak_ratio", "lockin", "h1")
@@ -25,6 +25,15 @@ class H1Estimate:
     h: complex
     coherence: float
     f_bin_hz: float
+
+
+def head_stht(forehead: float, backhead: float) -> float:
+    """The study's head STHT: the mean of the forehead's and the back of the head's STHT.
+
+    The mean of the two sensors' values (of one estimator), not the ratio of their averaged
+    signals: the one definition of "head" for the live dashboard and the analysis.
+    """
+    return 0.5 * (forehead + backhead)
 
 
 def peak_ratio(head: ArrayLike, seat: ArrayLike) -> float:

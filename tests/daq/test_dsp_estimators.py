@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from analysis.estimators import h1, harmonic_residual, lockin_ratio, peak_ratio, rms_ratio
+from daq.dsp.estimators import h1, harmonic_residual, lockin_ratio, peak_ratio, rms_ratio
 
 FS = 1600.0
 

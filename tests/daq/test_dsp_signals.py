@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from analysis.signals import G_M_S2, drive_frequency, lockin, vertical_acceleration, whole_cycles
+from daq.dsp.signals import G_M_S2, drive_frequency, lockin, vertical_acceleration, whole_cycles
 
 FS = 1600.0
 
