@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from analysis.cli import model, session
+from analysis.cli import cohort, model, session
 from daq.cli import errors
 
 app = typer.Typer(
@@ -22,12 +22,12 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for _module in (model, session):
+for _module in (model, session, cohort):
     _module.register(app)
 
 
 #: Sub-command names; any other first argument is taken as a session file.
-_COMMANDS = {"model", "group", "session", "demo", "--help", "-h"}
+_COMMANDS = {"model", "group", "session", "demo", "export-bids", "--help", "-h"}
 
 
 def main() -> None:

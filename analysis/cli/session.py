@@ -1,4 +1,4 @@
-"""`analyze` commands: ``session`` (one session file), ``group`` (a cohort) and ``demo``."""
+"""`analyze session`: one session file (the cohort commands are in ``analysis.cli.cohort``)."""
 
 from __future__ import annotations
 
@@ -141,48 +141,3 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Analyse one session: STHT per trial and posture, report in DIR."""
         run_session(path, out, rerun, rerun_view, full_rate)
-
-    @app.command("group")
-    def group_cmd(
-        paths: list[Path] = typer.Argument(..., help="Session files, one or more per subject."),
-        out: Path = typer.Option(Path("out/group"), "--out", help="Output directory."),
-        fit: bool = typer.Option(True, "--fit/--no-fit", help="Fit the model to the cohort."),
-    ) -> None:
-        """Cohort statistics over sessions: paired tests vs a0, correlations, model comparison."""
-        from analysis.group import GroupError, analyze_group, write_group_report
-
-        seen: dict[Path, Path] = {}
-        for p in paths:
-            if p.resolve() in seen:
-                raise fail(f"{p} is given twice (as {seen[p.resolve()]}); give each session "
-                           "file once")
-            seen[p.resolve()] = p
-        check_out_dir(out)
-        try:
-            g = analyze_group([str(p) for p in paths], fit_model=fit)
-        except GroupError as exc:
-            raise fail(str(exc)) from None
-        with writing(out) as tmp:
-            rep = write_group_report(g, tmp)
-        rep.html = relocate(rep.html, tmp, out)
-        for w in g.warnings:
-            _warn(w)
-        print_frame(rep.table, f"Head STHT peak vs a0 across {g.n_subjects} subjects "
-                               f"(protocol {g.protocol or '?'})")
-        typer.echo("mean peak, red. = the mean of the subjects' peaks and of their reductions vs "
-                   "a0, with 95 % CI; P: Wilcoxon, paired t")
-        typer.echo(f"report: {rep.html}")
-
-    @app.command("demo")
-    def demo_cmd(
-        out: Path = typer.Option(Path("out/demo"), "--out", help="Output directory."),
-        subjects: int = typer.Option(8, "--subjects", min=2, help="Simulated subjects."),
-    ) -> None:
-        """Simulate a cohort through protocols/demo.toml, analyse each session and the group."""
-        from analysis.demo import DemoError, run_demo
-
-        try:
-            run_demo(out, subjects, echo=typer.echo, print_frame=print_frame)
-        except DemoError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
