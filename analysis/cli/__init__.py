@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from analysis.cli import cohort, model, session
+from analysis.cli import bids, cohort, model, session
 from daq.cli import errors
 
 app = typer.Typer(
@@ -22,7 +22,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for _module in (model, session, cohort):
+for _module in (model, session, cohort, bids):
     _module.register(app)
 
 
