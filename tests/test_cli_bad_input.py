@@ -112,6 +112,8 @@ BAD = [
     ("daq", ["run", "{protocol}", "--rig", "sim", "--subject", "Jane Doe"], "pseudonymous"),
     ("daq", ["run", "{protocol}", "--rig", "sim:abc", "--subject", "S01", "--fast"],
      "integer SEED"),
+    ("daq", ["run", "{protocol}", "--rig", "sim:-3", "--subject", "S01", "--fast"],
+     "integer SEED >= 0"),
     ("daq", ["run", "{protocol}", "--rig", "{bad-baud}", "--subject", "S01"], "baud"),
     ("daq", ["run", "{protocol}", "--rig", "{missing-placement}", "--subject", "S01",
              "--dry-run"], "missing"),

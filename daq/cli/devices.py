@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import typer
@@ -22,134 +21,16 @@ from daq.cli.live import (
     open_dashboard,
 )
 from daq.clock import Clock, SimulatedClock, SystemClock
-from daq.rig import RigError, Sensor, gravity_direction
+from daq.rig import RigError
+from daq.sensor import Sensor
 from daq.stream import Health
-from daq.transports import Transport, TransportError, open_transport
+from daq.transports import TransportError
 from daq.wit import commands as cmd
-from daq.wit.decoder import Decoder, framing_of
-
-#: bauds tried by ``daq probe``, most likely first (the study's speeds, then the factory one)
-PROBE_BAUDS = (921600, 460800, 230400, 115200, 9600, 57600, 38400, 19200, 4800)
+from daq.wit.device import TransportPort, WitDevice, probe
 
 
 def _clock(fast: bool) -> Clock:
     return SimulatedClock() if fast else SystemClock()
-
-
-def _open(url: str, clock: Clock) -> Transport:
-    """Open ``url``; a ``sim://`` URL gets a simulated world of its own."""
-    world = None
-    if url.startswith("sim://"):
-        from daq.sim import SimWorld
-
-        world = SimWorld(clock)
-    return open_transport(url, clock, world=world)
-
-
-def _collect(transport: Transport, clock: Clock, seconds: float) -> bytes:
-    end = clock.now_ns() + int(seconds * 1e9)
-    out = bytearray()
-    while clock.now_ns() < end and transport.connected:
-        for _, data in transport.read(0.05):
-            out += data
-    return bytes(out)
-
-
-@dataclass
-class ProbeResult:
-    """What ``daq probe`` found out about one device."""
-
-    url: str
-    baud: int | None = None
-    framing: str | None = None
-    registers: dict[str, str] = field(default_factory=dict)
-    configured_hz: float | None = None
-    delivered_hz: float = 0.0
-    problems: list[str] = field(default_factory=list)
-
-
-def _looks_valid(data: bytes) -> bool:
-    dec = Decoder()
-    dec.feed(data)
-    good = dec.stats.bytes_seen - dec.stats.bytes_skipped
-    return dec.stats.frames >= 5 and good >= 0.5 * max(1, dec.stats.bytes_seen)
-
-
-def probe(url: str, clock: Clock, seconds: float = 3.0) -> ProbeResult:
-    """Find baud and framing, read the main registers, measure the delivered rate (Hz)."""
-    res = ProbeResult(url)
-    transport = _open(url, clock)
-    try:
-        data = _collect(transport, clock, 0.3)
-        if not _looks_valid(data):
-            for baud in PROBE_BAUDS:
-                try:
-                    transport.set_baud(baud)
-                except TransportError:
-                    break  # BLE, replay: no baud to search
-                transport.read(0.0)  # bytes of the previous speed
-                _collect(transport, clock, 0.05)
-                data = _collect(transport, clock, 0.3)
-                if _looks_valid(data):
-                    res.baud = baud
-                    break
-        else:
-            res.baud = getattr(transport, "baud", None) or getattr(transport, "host_baud", None)
-        if not data:
-            res.problems.append(
-                "silent: no bytes at all. Switched on? Asleep (BLE parts sleep when still)? "
-                "Output rate set to off? Right port?"
-            )
-            return res
-        if not _looks_valid(data):
-            res.problems.append(
-                "bytes arrive but no valid WIT frames at any baud rate: not a WIT device, "
-                "or a framing this software does not know"
-            )
-            return res
-        res.framing = framing_of(data)
-        sensor = Sensor("probe", transport, 1.0, clock=clock, auto_reconnect=False)
-        for name, reg in (
-            ("rate code (RRATE)", cmd.REG_RRATE),
-            ("content (RSW)", cmd.REG_RSW),
-            ("bandwidth code", cmd.REG_BANDWIDTH),
-            ("baud code", cmd.REG_BAUD),
-        ):
-            try:
-                v = sensor.read_registers(reg, timeout_s=0.5, tries=2)[0]
-            except TransportError:
-                res.registers[name] = "no answer"
-                continue
-            res.registers[name] = f"0x{v:04X}"
-            if reg == cmd.REG_BAUD and res.baud is None:
-                res.baud = {c: b for b, c in cmd.BAUD_CODES.items()}.get(v)
-            if reg == cmd.REG_RRATE:
-                rates = {c: hz for hz, c in cmd.RRATE_CODES.items()}
-                res.configured_hz = rates.get(v)
-        try:
-            version = sensor.read_registers(cmd.REG_VERSION, timeout_s=0.5, tries=2)[:2]
-            res.registers["version"] = ".".join(f"{v:04X}" for v in version)
-            res.registers["device id"] = sensor.read_device_id()
-        except TransportError:
-            res.registers.setdefault("version", "no answer")
-        if all(v == "no answer" for v in res.registers.values()):
-            res.problems.append(
-                "streams but answers no register read: writes may not reach it (TX wire?)"
-            )
-        meter = Sensor("probe", transport, res.configured_hz or 1.0, clock=clock,
-                       auto_reconnect=False)
-        start = clock.now_ns()
-        while clock.now_ns() - start < seconds * 1e9 and transport.connected:
-            meter.poll(0.05)
-        res.delivered_hz = meter.sample_times.delivered_hz(clock.now_ns())
-        if res.configured_hz and res.delivered_hz < 0.95 * res.configured_hz:
-            res.problems.append(
-                f"delivers {res.delivered_hz:.0f} Hz of the {res.configured_hz:g} Hz configured: "
-                "baud rate too low for the content (use `daq config --baud 921600`)"
-            )
-        return res
-    finally:
-        transport.close()
 
 
 def _parse_content(text: str) -> int:
@@ -229,11 +110,19 @@ def register(app: typer.Typer) -> None:
         fast: bool = typer.Option(False, help="Simulated clock (for sim:// and tests)."),
     ) -> None:
         """Find baud and framing, read rate/bandwidth/version/device id, measure the rate."""
+        from daq.cli.wiring import open_port
+
         clock = _clock(fast)
         try:
-            res = probe(url, clock, seconds)
+            transport = open_port(url, clock)
         except TransportError as exc:
             raise fail(str(exc)) from None
+        try:
+            res = probe(transport, clock, seconds)
+        except TransportError as exc:
+            raise fail(str(exc)) from None
+        finally:
+            transport.close()
         typer.echo(f"device:    {url}")
         typer.echo(f"baud:      {res.baud or 'unknown'}")
         typer.echo(f"framing:   {res.framing or 'unknown'}")
@@ -276,14 +165,16 @@ def register(app: typer.Typer) -> None:
             raise fail(str(exc)) from None
         if rate is None and baud is None and bandwidth is None and rsw is None and not calibrate:
             raise fail("nothing to do: give --rate, --baud, --bandwidth, --content or --calibrate")
+        from daq.cli.wiring import open_port
+
         clock = _clock(fast)
         try:
-            transport = _open(url, clock)
+            transport = open_port(url, clock)
         except TransportError as exc:
             raise fail(str(exc)) from None
         try:
-            sensor = Sensor("config", transport, 1.0, clock=clock, auto_reconnect=False)
-            checks = sensor.configure(rate_hz=rate, baud=baud, bandwidth_hz=bandwidth, rsw=rsw,
+            device = WitDevice(TransportPort(transport, clock))
+            checks = device.configure(rate_hz=rate, baud=baud, bandwidth_hz=bandwidth, rsw=rsw,
                                       calibrate_s=5.0 if calibrate else None)
         except TransportError as exc:
             raise fail(str(exc), 1) from None
@@ -325,7 +216,7 @@ def register(app: typer.Typer) -> None:
         live_opts.check()
         clock = _clock(fast)
         try:
-            the_rig = make_rig(rig, clock)
+            the_rig, _world = make_rig(rig, clock)
         except RigError as exc:
             raise fail(str(exc)) from None
         # no protocol: the dashboard shows signals and health only
@@ -381,5 +272,3 @@ class _Nothing:
     def __exit__(self, *exc: object) -> None:
         return None
 
-
-__all__ = ["ProbeResult", "gravity_direction", "probe", "register"]

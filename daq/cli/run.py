@@ -63,10 +63,10 @@ def _check_rig_spec(spec: str, proto: Any) -> None:
     from daq.rig import RigError, parse_rig_spec
 
     try:
-        sensors = parse_rig_spec(spec)
+        parsed = parse_rig_spec(spec)
     except RigError as exc:
         raise fail(f"--rig: {exc}") from None
-    if sensors is None:
+    if parsed.simulated:
         from analysis.model import POSTURES
 
         unknown = [p.name for p in proto.postures if p.name not in POSTURES]
@@ -176,12 +176,13 @@ def register(app: typer.Typer) -> None:
             _dry_run(plan, fmt)
             return
 
-        from daq.cli.wiring import parse_sim_spec
+        from daq.rig import parse_rig_spec
 
-        if fast and parse_sim_spec(rig) is False:
+        simulated = parse_rig_spec(rig).simulated
+        if fast and not simulated:
             raise fail(f"--fast needs the simulated rig (--rig sim or sim:SEED), not {rig!r}")
         if rate is not None:
-            if parse_sim_spec(rig) is False:
+            if not simulated:
                 raise fail(f"--rate sets the simulated rig's rate (--rig sim or sim:SEED); "
                             f"{rig!r} takes its rates from the rig file")
             if not 0 < rate <= 10_000:
@@ -304,12 +305,11 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         start_ns = max([e.t_ns for e in session.events] or [0]) + 1_000_000_000
     clock: Clock = SimulatedClock(start_ns) if fast else SystemClock()
     try:
-        rig = (make_rig(rig_spec, clock) if rate_hz is None
-               else make_rig(rig_spec, clock, rate_hz=rate_hz))
+        rig, world = (make_rig(rig_spec, clock) if rate_hz is None
+                      else make_rig(rig_spec, clock, rate_hz=rate_hz))
     except (RigError, OSError, ValueError) as exc:
         typer.echo(f"error: --rig: {exc}", err=True)
         return 2, False, [], None
-    world = getattr(rig, "world", None)
     try:
         # fsync protects against power loss, which a simulated run does not meet; the page
         # cache survives a killed process, so --fast keeps its crash safety without it.
@@ -347,7 +347,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
                               plan=planned_trials(whole_plan or plan), done=done)
         if dash is not None:
             bus.subscribe(dash, name="live dashboard")
-        exciter: Exciter = SimExciter(world.exciter) if world is not None else ManualExciter()
+        exciter: Exciter = SimExciter(world.motor) if world is not None else ManualExciter()
         op: Operator
         if yes:
             bus.subscribe(functools.partial(_progress, t0_ns=t0_ns), name="progress")

@@ -232,10 +232,10 @@ def register(app: typer.Typer) -> None:
         if duration is not None and duration <= 0:
             raise fail("--duration must be positive")
         try:
-            specs = parse_rig_spec(rig)
+            parsed = parse_rig_spec(rig)
         except RigError as exc:
             raise fail(f"rig: {exc}") from None
-        if fast and specs is not None:
+        if fast and not parsed.simulated:
             raise fail("--fast needs a simulated rig (sim or sim:SEED)")
         if fast and duration is None:
             raise fail("--fast needs --duration (a simulated clock never reaches a Ctrl-C)")
@@ -256,7 +256,7 @@ def _record(spec: str, out: Path, duration: float | None, fast: bool) -> None:
 
     clock: Clock = SimulatedClock() if fast else SystemClock()
     try:
-        rig = make_rig(spec, clock)
+        rig, world = make_rig(spec, clock)
     except (RigError, TransportError, OSError, ValueError, KeyError) as exc:
         raise fail(f"cannot open rig {spec!r}: {exc}") from None
     try:
@@ -281,8 +281,7 @@ def _record(spec: str, out: Path, duration: float | None, fast: bool) -> None:
         writer.add_metadata("rig", {"spec": spec, **rig.metadata()})
         writer.add_metadata("software", {"program": "daq record",
                                          "python": platform.python_version()})
-        world = getattr(rig, "world", None)
-        if world is not None and hasattr(world, "truth"):
+        if world is not None:
             writer.add_metadata("simulation", world.truth())
         writer(Event(start, "session_start", message="record without a protocol"))
         next_health = start + 1_000_000_000

@@ -79,12 +79,11 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             raise fail(str(exc)) from None
         if frequency > 0:
-            world.exciter.set_frequency(frequency)
-            world.exciter.start()
+            world.motor.set_frequency(frequency)
+            world.motor.start()
         for kind, kw in faults:
             world.inject(kind, placement, **kw)
         server = PtyDevice(device)
-        world.devices[placement] = device
         stopping = False
 
         def on_term(signum: int, frame: FrameType | None) -> None:

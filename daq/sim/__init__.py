@@ -1,6 +1,9 @@
-"""The simulated rig: physics (``SimWorld``) and simulated WT9011G4K devices (``SimDevice``)."""
+"""The simulated rig: physics (``SimWorld``), simulated WT9011G4K devices (``SimDevice``) and
+the ``Simulator`` that owns them and opens their ``sim://`` ports."""
 
-from daq.sim.device import SimDevice, device_for
-from daq.sim.world import DEFAULT_BANDWIDTH_HZ, Exciter, Fault, SimWorld
+from daq.sim.device import SimDevice
+from daq.sim.transport import SimTransport, Simulator
+from daq.sim.world import DEFAULT_BANDWIDTH_HZ, InjectedFault, Motor, SimWorld
 
-__all__ = ["DEFAULT_BANDWIDTH_HZ", "Exciter", "Fault", "SimDevice", "SimWorld", "device_for"]
+__all__ = ["DEFAULT_BANDWIDTH_HZ", "InjectedFault", "Motor", "SimDevice", "SimTransport",
+           "SimWorld", "Simulator"]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from daq.sim.world import DEFAULT_BANDWIDTH_HZ, Fault, SimWorld
+from daq.sim.world import DEFAULT_BANDWIDTH_HZ, InjectedFault, SimWorld
 from daq.stream import PLACEMENTS
 from daq.wit import commands as cmd
 from daq.wit.frames import encode_packet61, encode_reply5f, encode_reply71, encode_standard
@@ -422,7 +422,13 @@ class SimDevice:
         return encode_reply5f(first, [self.register(first + i) for i in range(4)])
 
 
-def _fault_end_ns(f: Fault) -> float:
+def garbage(data_len: int, host_baud: int, device_baud: int, seed: int) -> bytes:
+    """What a UART at ``host_baud`` makes of ``data_len`` bytes sent at ``device_baud``."""
+    n = int(data_len * min(1.0, host_baud / device_baud)) if data_len else 0
+    return np.random.default_rng([seed, data_len]).integers(0, 256, n, dtype=np.uint8).tobytes()
+
+
+def _fault_end_ns(f: InjectedFault) -> float:
     """End of a stall (2 s by default) or disconnect (for good by default), ns."""
     dur = f.params.get("duration_s", 2.0 if f.kind == "stall" else None)
     return math.inf if dur is None else f.t_ns + float(dur) * 1e9
@@ -463,11 +469,3 @@ def _time_raw(dt_ns: NDArray[np.int64]) -> NDArray[np.int16]:
     ms = ms_of_day % 1000
     b[:, 6], b[:, 7] = ms & 0xFF, ms >> 8
     return b.view("<i2").reshape(len(dt_ns), 4).astype(np.int16)
-
-
-def device_for(world: SimWorld, placement: str, framing: str = "standard") -> SimDevice:
-    """The world's device at ``placement``, created on first use (shared by every opener)."""
-    dev = world.devices.get(placement)
-    if dev is None:
-        dev = world.devices[placement] = SimDevice(world, placement, framing=framing)
-    return dev

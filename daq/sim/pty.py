@@ -22,8 +22,7 @@ import time
 import tty
 from collections.abc import Callable
 
-from daq.sim.device import SimDevice
-from daq.transports.sim import garbage
+from daq.sim.device import SimDevice, garbage
 from daq.wit.commands import BAUD_CODES
 
 #: termios speed constant -> baud, for the bauds a WT9011G4K knows.

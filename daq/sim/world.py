@@ -1,4 +1,4 @@
-"""Physics of the simulated rig: exciter, plate, seat, head and the four patch sensors.
+"""Physics of the simulated rig: the motor, plate, seat, head and the four patch sensors.
 
 Everything is a vectorised function of a placement's sample indices, and deterministic given the
 seeds: the same index range gives the same samples whatever the order or size of the requests.
@@ -20,7 +20,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,14 +31,11 @@ from daq.dsp.signals import G_M_S2
 from daq.stream import HEAD_PLACEMENTS, PLACEMENTS
 from daq.wit.units import ACC_FULL_SCALE_G, RAW_FULL_SCALE
 
-if TYPE_CHECKING:
-    from daq.sim.device import SimDevice
-
 #: Head transmissibility: (posture, frequencies Hz) -> complex seat-to-head gain.
 Transmissibility = Callable[[str, NDArray[np.float64]], NDArray[np.complex128]]
 
 PLATE_AMPLITUDE_M = 0.003  #: plate displacement amplitude of the study, m
-RAMP_S = 1.5  #: exciter start-up and run-down time, s
+RAMP_S = 1.5  #: motor start-up and run-down time, s
 #: Accelerometer noise density, µg/√Hz: consumer MEMS class (MPU-6050 400, ICM-42688 70,
 #: BMI270 160); the WT9011G4K's part is not documented, so a mid value.
 NOISE_DENSITY_UG_RTHZ = 150.0
@@ -101,7 +98,7 @@ def _flat(posture: str, freqs_hz: NDArray[np.float64]) -> NDArray[np.complex128]
 
 
 @dataclass
-class Fault:
+class InjectedFault:
     """A fault injected at one placement from ``t_ns`` (session clock, ns)."""
 
     kind: str
@@ -110,7 +107,7 @@ class Fault:
     params: dict[str, Any] = field(default_factory=dict)
 
 
-class Exciter:
+class Motor:
     """The motor driving the plate: sinusoidal displacement, ramped on start and stop.
 
     The phase is continuous across frequency changes and the envelope ramps linearly over
@@ -136,7 +133,7 @@ class Exciter:
 
     @property
     def frequency_hz(self) -> float:
-        """Frequency the exciter is set to, Hz."""
+        """Frequency the motor is set to, Hz."""
         return self._seg_f[-1]
 
     @property
@@ -147,7 +144,7 @@ class Exciter:
     def set_frequency(self, hz: float) -> None:
         """Set the drive frequency (Hz) from now on, phase continuous."""
         if not (hz > 0 and math.isfinite(hz)):
-            raise ValueError(f"exciter frequency must be positive, got {hz}")
+            raise ValueError(f"motor frequency must be positive, got {hz}")
         t = self._clock.now_ns()
         self.changes += 1
         ph = self._seg_ph[-1] + 2 * math.pi * self._seg_f[-1] * (t - self._seg_t[-1]) * 1e-9
@@ -231,7 +228,7 @@ class SimWorld:
         self.rate_hz = float(rate_hz)
         self.seed = int(seed)
         self.start_ns = clock.now_ns()
-        self.exciter = Exciter(clock)
+        self.motor = Motor(clock)
         self.noise_density_ug_rthz = NOISE_DENSITY_UG_RTHZ
         #: per-sample rms of sensor noise over the Nyquist band, before the part's filter, g
         self.noise_rms_unfiltered_g = NOISE_DENSITY_UG_RTHZ * 1e-6 * math.sqrt(self.rate_hz / 2)
@@ -242,9 +239,7 @@ class SimWorld:
         self._posture_t: list[int] = [self.start_ns]
         self._posture: list[str] = ["a0"]
         self._gain_cache: dict[tuple[str, float], complex] = {}
-        self.faults: list[Fault] = []
-        #: one simulated device per placement, made by ``daq.sim.device.device_for``
-        self.devices: dict[str, SimDevice] = {}
+        self.faults: list[InjectedFault] = []
         self._changes = 0
         self._artefacts: dict[str, list[tuple[int, int, float, NDArray[np.float64]]]] = {
             p: [] for p in PLACEMENTS}
@@ -274,8 +269,8 @@ class SimWorld:
 
     @property
     def version(self) -> int:
-        """Grows with every change of exciter, posture or faults (devices generate ahead)."""
-        return self._changes + self.exciter.changes
+        """Grows with every change of motor, posture or faults (devices generate ahead)."""
+        return self._changes + self.motor.changes
 
     @property
     def posture(self) -> str:
@@ -292,7 +287,7 @@ class SimWorld:
             self._posture_t.append(t)
             self._posture.append(name)
 
-    def inject(self, kind: str, placement: str, **kw: Any) -> Fault:
+    def inject(self, kind: str, placement: str, **kw: Any) -> InjectedFault:
         """Inject a fault at ``placement`` from now (or ``at_s`` seconds from now).
 
         Kinds and keywords: ``artefact`` (duration_s=0.4, amplitude_g=1.5), ``corrupt``
@@ -305,7 +300,7 @@ class SimWorld:
         if placement not in PLACEMENTS:
             raise ValueError(f"unknown placement {placement!r}")
         at_s = float(kw.pop("at_s", 0.0))
-        fault = Fault(kind, placement, self.clock.now_ns() + round(at_s * 1e9), dict(kw))
+        fault = InjectedFault(kind, placement, self.clock.now_ns() + round(at_s * 1e9), dict(kw))
         if kind == "artefact":
             rng = np.random.default_rng([self.seed, 3, len(self._artefacts[placement])])
             direction = rng.normal(size=3)
@@ -345,7 +340,7 @@ class SimWorld:
         return self.noise_rms_unfiltered_g * lowpass_noise_gain(self.bandwidth_hz(placement),
                                                                 self.rate_hz)
 
-    def faults_at(self, placement: str) -> list[Fault]:
+    def faults_at(self, placement: str) -> list[InjectedFault]:
         """Byte-level faults (not artefacts) injected at ``placement``."""
         return [f for f in self.faults if f.placement == placement and f.kind != "artefact"]
 
@@ -356,8 +351,8 @@ class SimWorld:
             "seed": str(self.seed),
             "subject_seed": "nominal" if self.subject_seed is None else str(self.subject_seed),
             "rate_hz": repr(self.rate_hz),
-            "plate_amplitude_m": repr(self.exciter.amplitude_m),
-            "exciter_ramp_s": repr(self.exciter.ramp_s),
+            "plate_amplitude_m": repr(self.motor.amplitude_m),
+            "exciter_ramp_s": repr(self.motor.ramp_s),
             "noise_density_ug_rthz": repr(self.noise_density_ug_rthz),
             "noise_rms_unfiltered_g": repr(self.noise_rms_unfiltered_g),
             "filter": "2nd-order Butterworth low-pass (bilinear) at bandwidth_hz",
@@ -400,7 +395,7 @@ class SimWorld:
     def _gains(self, seg: NDArray[np.intp], t_ns: NDArray[np.int64]) -> NDArray[np.complex128]:
         pt = np.asarray(self._posture_t, dtype=np.int64)
         pi = np.clip(np.searchsorted(pt, t_ns, side="right") - 1, 0, len(pt) - 1)
-        freqs = self.exciter.segment_frequencies_hz()
+        freqs = self.motor.segment_frequencies_hz()
         n_post = len(self._posture)
         combo = seg.astype(np.int64) * n_post + pi
         if len(combo) and combo[0] == combo[-1]:  # both indices grow with t: one combination
@@ -448,10 +443,10 @@ class SimWorld:
         The envelope ramps over seconds, so applying the filter's steady-state gain at the
         drive frequency is exact to far below the noise.
         """
-        seg, phase = self.exciter.segments(t)
-        freqs = self.exciter.segment_frequencies_hz()
+        seg, phase = self.motor.segments(t)
+        freqs = self.motor.segment_frequencies_hz()
         f = freqs[seg]
-        amp_g = -((2 * np.pi * f) ** 2) * self.exciter.amplitude_m * self.exciter.envelope(t)
+        amp_g = -((2 * np.pi * f) ** 2) * self.motor.amplitude_m * self.motor.envelope(t)
         amp_g /= G_M_S2
         if bandwidth_hz is None:
             sensor: NDArray[np.complex128] | None = None

@@ -1,28 +1,26 @@
 """Transports chosen by URL, as pyserial does: one test suite runs on a real or a fake port.
 
 ``serial:///dev/ttyUSB0?baud=921600``, ``ble://AA:BB:CC:DD:EE:FF``,
-``replay://capture.bin`` or ``replay://session.mcap?placement=seat``, ``sim://PLACEMENT``.
+``replay://capture.bin`` or ``replay://session.mcap?placement=seat``, and ``sim://PLACEMENT``
+opened by the simulator the caller gives (``daq.sim.Simulator``).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from daq.clock import Clock
-from daq.transports.base import Read, Transport, TransportError
+from daq.transports.base import Read, SimulatedPorts, Transport, TransportError
 
-if TYPE_CHECKING:
-    from daq.sim import SimWorld
-
-__all__ = ["SCHEMES", "Read", "Transport", "TransportError", "open_transport"]
+__all__ = ["SCHEMES", "Read", "SimulatedPorts", "Transport", "TransportError", "open_transport"]
 
 SCHEMES = ("serial", "ble", "replay", "sim")
 
 
 def open_transport(
-    url: str, clock: Clock, *, world: SimWorld | None = None, **options: Any
+    url: str, clock: Clock, *, sim: SimulatedPorts | None = None, **options: Any
 ) -> Transport:
-    """Open the transport named by ``url``; ``world`` is required for ``sim://``.
+    """Open the transport named by ``url``; ``sim`` (the simulator) opens ``sim://`` URLs.
 
     Raises ``TransportError`` with a one-line reason for a malformed URL, an unknown
     scheme, or a device that cannot be opened. ``options`` go to the transport class
@@ -47,12 +45,9 @@ def open_transport(
 
         return ReplayTransport(url, clock)
     if scheme == "sim":
-        if world is None:
+        if sim is None:
             raise TransportError(f"{url}: a sim:// sensor needs the simulated rig (use --rig sim)")
-        from daq.transports.sim import SimTransport
-
-        transport: Transport = SimTransport(url, clock, world=world, **options)
-        return transport
+        return sim.open(url, clock)
     raise TransportError(
         f"{url}: unknown scheme {scheme!r}; expected one of {', '.join(SCHEMES)}"
     )

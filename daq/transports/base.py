@@ -2,13 +2,14 @@
 
 A transport knows nothing about WIT frames; it only moves bytes and records, per read or
 notification, the session-clock time at which they arrived (``daq.clock``). Decoding and
-timing happen above it, in ``daq.rig.Sensor`` and ``daq.sample_times.SampleTimeModel``.
+timing happen above it, in ``daq.sensor.Sensor`` and ``daq.sample_times.SampleTimeModel``.
 """
 
 from __future__ import annotations
 
 import queue
 from abc import ABC, abstractmethod
+from typing import Protocol
 
 from daq.clock import Clock
 
@@ -47,6 +48,17 @@ class Transport(ABC):
     def close(self) -> None:
         """Release the port or connection; idempotent."""
 
+    @property
+    def baud(self) -> int | None:
+        """The host side's baud rate, or None for a link without one (BLE, replay)."""
+        return None
+
+    @property
+    def device_id(self) -> str | None:
+        """The device's id when the link knows it without asking (a simulated device), else
+        None: a real sensor's id is read from its registers (``daq.wit.device``)."""
+        return None
+
     def reopen(self) -> None:
         """Close and open again (after a disconnect). Raises ``TransportError`` on failure."""
         raise TransportError(f"{self.url}: this transport cannot be reopened")
@@ -60,6 +72,15 @@ class Transport(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class SimulatedPorts(Protocol):
+    """What opens ``sim://`` URLs: the simulator (``daq.sim.Simulator``), given by the CLI's
+    wiring, so that nothing here imports the simulation."""
+
+    def open(self, url: str, clock: Clock) -> Transport:
+        """A transport on the simulated device that ``url`` names."""
+        ...
 
 
 def drain(q: queue.Queue[Read], timeout_s: float) -> list[Read]:

@@ -48,7 +48,7 @@ class SerialTransport(Transport):
 
     def __init__(self, url: str, clock: Clock, *, coalesce_s: float = 0.02) -> None:
         super().__init__(url, clock)
-        self.device, self.baud = parse_serial_url(url)
+        self.device, self._baud = parse_serial_url(url)
         #: after each read the thread waits this long so bytes gather into fewer, larger
         #: reads: at most 1/coalesce_s wake-ups a second (50, not the hundreds a read per
         #: arrival costs at 1.6 kHz), under the 50 ms the rig polls at. Each read is stamped
@@ -65,7 +65,7 @@ class SerialTransport(Transport):
 
     def _open(self) -> None:
         try:
-            port = serial.Serial(self.device, self.baud, timeout=0.1, exclusive=True)
+            port = serial.Serial(self.device, self._baud, timeout=0.1, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f"cannot open {self.device}: {exc}") from None
         # bytes queued before we opened are of unknown age: they would only mislead the
@@ -97,6 +97,11 @@ class SerialTransport(Transport):
             self._alive = False
 
     @property
+    def baud(self) -> int:
+        """The port's baud rate."""
+        return self._baud
+
+    @property
     def connected(self) -> bool:
         return self._alive
 
@@ -122,7 +127,7 @@ class SerialTransport(Transport):
             self._port.baudrate = baud
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f"{self.device}: cannot set baud {baud}: {exc}") from None
-        self.baud = baud
+        self._baud = baud
 
     def close(self) -> None:
         self._stop.set()

@@ -7,6 +7,7 @@ split of a stream into reads decodes to the same frames and samples.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,6 +110,20 @@ class Decoder:
         """Decode ``data`` appended to the stream; incomplete frames wait for the next feed."""
         self.stats.bytes_seen += len(data)
         return self._run(np.frombuffer(data, dtype=np.uint8), final=False)
+
+    def feed_reads(self, reads: Sequence[bytes]) -> tuple[Decoded, NDArray[np.int64]]:
+        """``feed`` of several reads at once (the decoder's cost is mostly per call), and how
+        many sample rows each read completed: a sample is due at the read that brought its
+        frame's last byte."""
+        ends = self.stats.bytes_seen + np.cumsum([len(d) for d in reads], dtype=np.int64)
+        dec = self.feed(b"".join(reads))
+        if not dec.n_samples:
+            return dec, np.zeros(len(reads), dtype=np.int64)
+        f = dec.frames
+        is_acc = (f.type == TYPE_ACC) | (f.type == TYPE_PACKET)
+        frame_end = f.offset[is_acc] + np.where(f.type[is_acc] == TYPE_PACKET, PKT_LEN, STD_LEN)
+        which = np.searchsorted(ends, frame_end, side="left")
+        return dec, np.bincount(which, minlength=len(reads)).astype(np.int64)
 
     def flush(self) -> Decoded:
         """End of stream: decide what was waiting for more bytes (the rest counts as skipped)."""

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from daq.clock import SystemClock
-from daq.rig import Sensor
+from daq.sensor import Sensor
 from daq.stream import PLACEMENTS, RawChunk, SampleBatch, StreamItem
 from daq.transports import open_transport
 

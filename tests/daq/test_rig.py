@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daq.cli.wiring import make_rig
 from daq.clock import SimulatedClock
-from daq.rig import RigError, load_rig, parse_rig_file
-from daq.sim import SimWorld
+from daq.rig import RigError, load_rig, parse_rig_file, parse_rig_spec
+from daq.sim import Simulator, SimWorld
 from daq.stream import PLACEMENTS, RawChunk, SampleBatch, StreamItem
 
 GOOD = "\n".join(
@@ -51,28 +52,42 @@ def test_missing_file_and_bad_spec(tmp_path: Path) -> None:
         load_rig("sim:abc", SimulatedClock())
 
 
+@pytest.mark.parametrize("spec", ["sim:-3", "sim:+3", "sim:3.5", "sim:", "sim: 3", "sim:٣"])
+def test_one_rule_for_sim_seed(spec: str) -> None:
+    """A subject seed is a whole number >= 0 (the generator refuses negative seeds), for the
+    rig and the CLI's wiring alike: both read the spec through ``parse_rig_spec``."""
+    with pytest.raises(RigError, match="integer SEED >= 0"):
+        parse_rig_spec(spec)
+    with pytest.raises(RigError, match="integer SEED >= 0"):
+        make_rig(spec, SimulatedClock())
+    assert parse_rig_spec("sim:0").subject_seed == 0
+    assert parse_rig_spec("sim:12").subject_seed == 12
+    assert parse_rig_spec("sim").simulated
+    assert parse_rig_spec("sim").subject_seed is None
+
+
 def test_device_id_checked(tmp_path: Path) -> None:
     clock = SimulatedClock()
     world = SimWorld(clock, seed=4)
-    rig = load_rig(write(tmp_path, GOOD), clock, world=world)
-    ids = {p: rig.sensors[p].read_device_id() for p in PLACEMENTS}
+    rig = load_rig(write(tmp_path, GOOD), clock, sim=Simulator(world))
+    ids = {p: rig.sensors[p].device.read_device_id() for p in PLACEMENTS}
     rig.close()
     assert len(set(ids.values())) == 4
     # right ids pass, a swapped pair is caught and named
     right = GOOD
     for p in PLACEMENTS:
         right = right.replace(f'url = "sim://{p}"', f'url = "sim://{p}"\ndevice_id = "{ids[p]}"')
-    load_rig(write(tmp_path, right), clock, world=world).close()
+    load_rig(write(tmp_path, right), clock, sim=Simulator(world)).close()
     swapped = right.replace(ids["seat"], "SEAT").replace(ids["plate"], ids["seat"])
     swapped = swapped.replace("SEAT", ids["plate"])
     with pytest.raises(RigError, match=r"sensors.seat.device_id: expected .* swapped"):
-        load_rig(write(tmp_path, swapped), clock, world=world)
+        load_rig(write(tmp_path, swapped), clock, sim=Simulator(world))
 
 
 def run(rig_spec: str, seconds: float, world: SimWorld) -> list[StreamItem]:
     clock = world.clock
     assert isinstance(clock, SimulatedClock)
-    rig = load_rig(rig_spec, clock, world=world)
+    rig = load_rig(rig_spec, clock, sim=Simulator(world))
     items: list[StreamItem] = []
     end = clock.now_ns() + int(seconds * 1e9)
     while clock.now_ns() < end:
@@ -102,7 +117,7 @@ def test_sim_rig_batches_tile_and_nothing_is_lost() -> None:
 def test_health_warns_about_drops_and_disconnects() -> None:
     clock = SimulatedClock()
     world = SimWorld(clock, seed=2)
-    rig = load_rig("sim", clock, world=world)
+    rig = load_rig("sim", clock, sim=Simulator(world))
     end = clock.now_ns() + 4_000_000_000
     while clock.now_ns() < end:
         rig.poll(0.02)

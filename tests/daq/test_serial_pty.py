@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from daq.clock import SystemClock
-from daq.rig import Sensor
+from daq.sensor import Sensor
 from daq.stream import SampleBatch
 from daq.transports import TransportError, open_transport
 from daq.wit import commands as cmd
@@ -76,8 +76,8 @@ def test_streaming_register_read_and_health(device: Callable[..., str]) -> None:
         # the seat patch is nearly level: |a| close to 1 g
         az = batches[-1].columns["az"]
         assert abs(float(abs(az).mean()) - 1.0) < 0.2
-        assert sensor.read_registers(cmd.REG_BAUD)[0] == cmd.BAUD_CODES[921600]
-        assert len(sensor.read_device_id()) == 24
+        assert sensor.device.read_registers(cmd.REG_BAUD)[0] == cmd.BAUD_CODES[921600]
+        assert len(sensor.device.read_device_id()) == 24
         h = sensor.health()
         assert h.connected
         assert h.message == ""
@@ -90,13 +90,13 @@ def test_config_readback_and_baud_change(device: Callable[..., str]) -> None:
     clock = SystemClock()
     sensor = Sensor("plate", open_transport(f"serial://{path}?baud=115200", clock), 200.0)
     try:
-        checks = sensor.configure(rate_hz=100, baud=230400)
+        checks = sensor.device.configure(rate_hz=100, baud=230400)
         assert {c.name: c.ok for c in checks} == {"rate": True, "baud": True}
         # the device now talks at the new speed: frames still decode, replies still come
         errors = sensor.decoder.stats.checksum_errors
         frames = sensor.decoder.stats.frames
         poll_until(sensor, lambda: sensor.decoder.stats.frames > frames + 50)
-        assert sensor.read_registers(cmd.REG_RRATE)[0] == cmd.RRATE_CODES[100.0]
+        assert sensor.device.read_registers(cmd.REG_RRATE)[0] == cmd.RRATE_CODES[100.0]
         assert sensor.decoder.stats.checksum_errors - errors < 5
     finally:
         sensor.close()

@@ -16,8 +16,8 @@ from daq.wit.decoder import Decoder
 def world(seed: int = 1) -> SimWorld:
     w = SimWorld(SimulatedClock(1_000_000_000), lambda p, f: np.full(np.shape(f), 2.0 + 0j),
                  seed=seed)
-    w.exciter.set_frequency(3.0)
-    w.exciter.start()
+    w.motor.set_frequency(3.0)
+    w.motor.start()
     return w
 
 
@@ -190,8 +190,8 @@ def test_disconnect_fault_stops_output_and_commands() -> None:
 def test_decoded_bytes_carry_the_transmissibility_through_noise_and_quantisation() -> None:
     gain = 1.8 * np.exp(-0.7j)
     w = SimWorld(SimulatedClock(), lambda p, f: np.full(np.shape(f), gain), seed=8)
-    w.exciter.set_frequency(4.0)
-    w.exciter.start()
+    w.motor.set_frequency(4.0)
+    w.motor.start()
     devs = {p: SimDevice(w, p) for p in ("forehead", "backhead", "seat")}
     w.clock.sleep(3.0)  # past the ramp
     for d in devs.values():

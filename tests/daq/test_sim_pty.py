@@ -68,8 +68,8 @@ def pty_device() -> Iterator[Callable[..., PtyDevice]]:
     def start(**kw: Any) -> PtyDevice:
         faults = kw.pop("faults", [])
         world = SimWorld(SystemClock(), seed=len(servers))
-        world.exciter.set_frequency(3.0)
-        world.exciter.start()
+        world.motor.set_frequency(3.0)
+        world.motor.start()
         for kind, fkw in faults:
             world.inject(kind, "seat", **fkw)
         server = PtyDevice(SimDevice(world, "seat", **kw))

@@ -22,8 +22,8 @@ def test_a_3_hour_study_at_4_x_1600_hz_generates_in_well_under_a_minute() -> Non
     t0 = time.process_time()
     for i in range(int(simulated_s / 0.1)):
         if i % 450 == 0:  # a new trial every 45 s: exciter changes discard the look-ahead
-            world.exciter.set_frequency(1.0 + (i // 450) % 9 * 0.5)
-            world.exciter.start()
+            world.motor.set_frequency(1.0 + (i // 450) % 9 * 0.5)
+            world.motor.start()
         clock.sleep(0.1)
         n_bytes += sum(len(d.poll()) for d in devices)
     elapsed = time.process_time() - t0

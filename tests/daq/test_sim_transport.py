@@ -7,23 +7,23 @@ import pytest
 
 from daq.clock import SimulatedClock
 from daq.sim import SimWorld
+from daq.sim.transport import MAX_READ_BYTES, SimTransport, Simulator
 from daq.transports import TransportError, open_transport
-from daq.transports.sim import MAX_READ_BYTES, SimTransport
 from daq.wit import commands as cmd
 from daq.wit.decoder import Decoder
 
 
-def make() -> tuple[SimulatedClock, SimWorld]:
+def make() -> tuple[SimulatedClock, SimWorld, Simulator]:
     clock = SimulatedClock()
     w = SimWorld(clock, lambda p, f: np.ones(np.shape(f), dtype=complex), seed=4)
-    w.exciter.set_frequency(2.0)
-    w.exciter.start()
-    return clock, w
+    w.motor.set_frequency(2.0)
+    w.motor.start()
+    return clock, w, Simulator(w)
 
 
 def test_reads_are_stamped_sized_and_tile_the_stream() -> None:
-    clock, w = make()
-    tr = open_transport("sim://plate", clock, world=w)
+    clock, _w, sim = make()
+    tr = open_transport("sim://plate", clock, sim=sim)
     assert isinstance(tr, SimTransport)
     assert tr.connected
     reads: list[tuple[int, bytes]] = []
@@ -50,8 +50,8 @@ def test_reads_are_stamped_sized_and_tile_the_stream() -> None:
 
 
 def test_read_waits_on_the_clock_when_nothing_is_due() -> None:
-    clock, w = make()
-    tr = open_transport("sim://seat", clock, world=w)
+    clock, _w, sim = make()
+    tr = open_transport("sim://seat", clock, sim=sim)
     tr.read(0.0)
     t0 = clock.now_ns()
     got = tr.read(0.1)
@@ -60,25 +60,25 @@ def test_read_waits_on_the_clock_when_nothing_is_due() -> None:
 
 
 def test_write_goes_to_the_device_and_the_reply_comes_back() -> None:
-    clock, w = make()
-    tr = open_transport("sim://backhead", clock, world=w)
+    clock, _w, sim = make()
+    tr = open_transport("sim://backhead", clock, sim=sim)
     clock.sleep(0.1)
     tr.read(0.0)
     tr.write(cmd.read_register(cmd.REG_DEVICE_ID))
     dec = Decoder()
     dec.expect_read(cmd.REG_DEVICE_ID)
     replies = dec.feed(b"".join(b for _, b in tr.read(0.0))).replies
-    assert [r.values for r in replies] == [w.devices["backhead"].device_id_registers[:4]]
+    assert [r.values for r in replies] == [sim.devices["backhead"].device_id_registers[:4]]
     # A second opener of the same URL shares the device.
-    again = open_transport("sim://backhead", clock, world=w)
+    again = open_transport("sim://backhead", clock, sim=sim)
     assert isinstance(again, SimTransport)
     assert isinstance(tr, SimTransport)
     assert again.device is tr.device
 
 
 def test_host_baud_mismatch_gives_garbage() -> None:
-    clock, w = make()
-    tr = open_transport("sim://seat?baud=115200", clock, world=w)
+    clock, _w, sim = make()
+    tr = open_transport("sim://seat?baud=115200", clock, sim=sim)
     clock.sleep(1.0)
     dec = Decoder()
     assert dec.feed(b"".join(b for _, b in tr.read(0.0))).n_samples == 0
@@ -88,8 +88,8 @@ def test_host_baud_mismatch_gives_garbage() -> None:
 
 
 def test_disconnect_and_close() -> None:
-    clock, w = make()
-    tr = open_transport("sim://forehead", clock, world=w)
+    clock, w, sim = make()
+    tr = open_transport("sim://forehead", clock, sim=sim)
     w.inject("disconnect", "forehead", duration_s=1.0)
     assert not tr.connected
     with pytest.raises(TransportError, match="disconnected"):
@@ -105,6 +105,6 @@ def test_disconnect_and_close() -> None:
 @pytest.mark.parametrize("url", ["sim://nose", "sim://seat?colour=red",
                                  "sim://seat?framing=morse", "sim://seat?baud=fast"])
 def test_bad_urls_are_refused_with_a_reason(url: str) -> None:
-    clock, w = make()
+    clock, _w, sim = make()
     with pytest.raises(TransportError, match=r"sim://"):
-        open_transport(url, clock, world=w)
+        open_transport(url, clock, sim=sim)

@@ -34,8 +34,8 @@ def running_world(f_hz: float = 2.0, posture: str = "a0", seed: int = 3) -> SimW
     clock = SimulatedClock(5_000_000_000)
     w = SimWorld(clock, sdof, rate_hz=1600.0, seed=seed)
     w.set_posture(posture)
-    w.exciter.set_frequency(f_hz)
-    w.exciter.start()
+    w.motor.set_frequency(f_hz)
+    w.motor.start()
     clock.sleep(3.0)  # past the start-up ramp
     return w
 
@@ -232,7 +232,7 @@ def test_quantisation_is_int16_at_16_g_full_scale() -> None:
 def test_exciter_ramps_and_keeps_phase_across_frequency_changes() -> None:
     clock = SimulatedClock()
     w = SimWorld(clock, sdof)
-    ex = w.exciter
+    ex = w.motor
     ex.set_frequency(2.0)
     ex.start()
     assert ex.running

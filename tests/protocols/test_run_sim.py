@@ -53,21 +53,20 @@ def short(tmp_path: Path) -> Path:
 
 def sim_runner(operator: ScriptedOperator, writer: Any = None,
                items: list[StreamItem] | None = None,
-               max_tick_s: float | None = None) -> tuple[Runner, Any]:
+               max_tick_s: float | None = None) -> tuple[Runner, Any, Any]:
     proto = parse_protocol(SHORT)
     clock = SimulatedClock()
-    rig = make_rig("sim", clock, rate_hz=400.0)  # a lower rate keeps these tests quick
+    rig, world = make_rig("sim", clock, rate_hz=400.0)  # a lower rate keeps these tests quick
     bus = Bus()
     if writer is not None:
         bus.subscribe(writer, critical=True)
     if items is not None:
         bus.subscribe(items.append)
-    world = rig.world
     assert world is not None
-    runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, SimExciter(world.exciter),
+    runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, SimExciter(world.motor),
                     operator, on_prompt=lambda t: world.set_posture(t.posture),
                     tick_s=0.1, max_tick_s=max_tick_s)
-    return runner, rig
+    return runner, rig, world
 
 
 def check_no_gaps(path: Path, rate_hz: float = 1600.0) -> dict[str, int]:
@@ -117,7 +116,7 @@ def test_resume_keeps_completed_and_runs_the_rest(short: Path, tmp_path: Path) -
     path = tmp_path / "cut.mcap"
     writer = SessionWriter(path, fsync=False)
     op = ScriptedOperator([Cue(Command("abort", "power cut"), State.HOLDING, IDS[1], 1.0)])
-    runner, rig = sim_runner(op, writer)
+    runner, rig, _world = sim_runner(op, writer)
     writer.add_metadata("subject", {"id": "S01"})
     res = runner.run()
     writer.close()
@@ -161,7 +160,7 @@ def _interrupted(tmp_path: Path, name: str = "cut.mcap") -> Path:
     path = tmp_path / name
     writer = SessionWriter(path, fsync=False)
     op = ScriptedOperator([Cue(Command("abort", "power cut"), State.HOLDING, IDS[1], 1.0)])
-    runner, rig = sim_runner(op, writer)
+    runner, rig, _world = sim_runner(op, writer)
     writer.add_metadata("subject", {"id": "S01"})
     runner.run()
     writer.close()
@@ -277,8 +276,7 @@ def test_disconnect_mid_hold_is_survived(tmp_path: Path) -> None:
     writer = SessionWriter(path, fsync=False)
     items: list[StreamItem] = []
     op = Injector([])
-    runner, rig = sim_runner(op, writer, items)
-    world = rig.world
+    runner, rig, world = sim_runner(op, writer, items)
     res = runner.run()
     writer.close()
     rig.close()
@@ -311,7 +309,7 @@ def test_long_steps_keep_the_timing_exact_and_the_batches_short() -> None:
     runs = {}
     for max_tick in (None, 1.0):
         items: list[StreamItem] = []
-        runner, rig = sim_runner(ScriptedOperator([]), items=items, max_tick_s=max_tick)
+        runner, rig, _world = sim_runner(ScriptedOperator([]), items=items, max_tick_s=max_tick)
         polls = 0
         poll = rig.poll
 
@@ -351,7 +349,7 @@ def test_long_steps_keep_the_timing_exact_and_the_batches_short() -> None:
 
 def test_phase_events_say_how_long_they_last() -> None:
     items: list[StreamItem] = []
-    runner, rig = sim_runner(ScriptedOperator([]), items=items, max_tick_s=1.0)
+    runner, rig, _world = sim_runner(ScriptedOperator([]), items=items, max_tick_s=1.0)
     runner.run()
     rig.close()
     proto = parse_protocol(SHORT)
@@ -432,7 +430,7 @@ def test_resume_failing_midway_leaves_the_input_untouched(
     path = tmp_path / "in.mcap"
     writer = SessionWriter(path, fsync=False)
     op = ScriptedOperator([Cue(Command("abort", "stop"), State.PROMPTING, IDS[1])])
-    runner, rig = sim_runner(op, writer)
+    runner, rig, _world = sim_runner(op, writer)
     runner.run()
     writer.close()
     rig.close()
@@ -450,10 +448,10 @@ def test_resume_failing_midway_leaves_the_input_untouched(
 def test_full_disk_stops_the_plate(tmp_path: Path) -> None:
     disk = FullDisk(tmp_path / "f.mcap", 300_000)
     writer = SessionWriter(disk, fsync=False)
-    runner, rig = sim_runner(ScriptedOperator([]), writer)
+    runner, rig, world = sim_runner(ScriptedOperator([]), writer)
     with pytest.raises(SessionWriteError, match="disk full"):
         runner.run()
-    assert not rig.world.exciter.running
+    assert not world.motor.running
     rig.close()
     disk.f.close()
     assert open_session(tmp_path / "f.mcap").truncated
@@ -630,12 +628,11 @@ def test_guard_counts_every_second_and_resume_carries_it(tmp_path: Path) -> None
                            Cue(Command("abort", "the subject asked"), State.HOLDING, ids[3],
                                2.0)])
     clock = SimulatedClock()
-    rig = make_rig("sim", clock, rate_hz=400.0)
-    world = rig.world
+    rig, world = make_rig("sim", clock, rate_hz=400.0)
     assert world is not None
     bus = Bus()
     bus.subscribe(writer, critical=True)
-    runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, SimExciter(world.exciter),
+    runner = Runner(proto, expand_plan(proto, "S01"), rig, bus, clock, SimExciter(world.motor),
                     op, on_prompt=lambda t: world.set_posture(t.posture), tick_s=0.1,
                     max_tick_s=1.0)
     res = runner.run()

@@ -1,18 +1,18 @@
-"""``sim://PLACEMENT`` transport: the simulated WT9011G4K of one placement of a ``SimWorld``.
+"""The simulator (a ``SimWorld`` and its devices) and its ``sim://PLACEMENT`` transport.
+
+``Simulator`` owns the simulated WT9011G4Ks, one per placement, made on first use: a probe and
+the rig opening the same URL share the device, as on a real rig. The world is physics only.
 
 URL options: ``sim://seat?framing=packet`` (20-byte packets), ``baud=...`` (the host side's
-speed; a mismatch with the device's baud gives garbage, as on a real port). One ``SimDevice``
-per placement lives in the world, so a probe and the rig opening the same URL share it.
+speed; a mismatch with the device's baud gives garbage, as on a real port).
 """
 
 from __future__ import annotations
 
 from urllib.parse import parse_qs, urlsplit
 
-import numpy as np
-
 from daq.clock import Clock
-from daq.sim.device import device_for
+from daq.sim.device import SimDevice, garbage
 from daq.sim.world import SimWorld
 from daq.stream import PLACEMENTS
 from daq.transports.base import Read, Transport, TransportError
@@ -21,16 +21,33 @@ from daq.transports.base import Read, Transport, TransportError
 MAX_READ_BYTES = 4096
 
 
-def garbage(data_len: int, host_baud: int, device_baud: int, seed: int) -> bytes:
-    """What a UART at ``host_baud`` makes of ``data_len`` bytes sent at ``device_baud``."""
-    n = int(data_len * min(1.0, host_baud / device_baud)) if data_len else 0
-    return np.random.default_rng([seed, data_len]).integers(0, 256, n, dtype=np.uint8).tobytes()
+class Simulator:
+    """The simulated rig: a world (physics) and the devices on it, one per placement.
+
+    ``open(url, clock)`` opens a ``sim://`` URL (``daq.transports.open_transport`` calls it
+    for a rig that is given this simulator).
+    """
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+        self.devices: dict[str, SimDevice] = {}
+
+    def device(self, placement: str, framing: str = "standard") -> SimDevice:
+        """The device at ``placement``, made on first use (shared by every opener)."""
+        dev = self.devices.get(placement)
+        if dev is None:
+            dev = self.devices[placement] = SimDevice(self.world, placement, framing=framing)
+        return dev
+
+    def open(self, url: str, clock: Clock) -> Transport:
+        """A ``sim://PLACEMENT`` transport on this simulator's device there."""
+        return SimTransport(url, clock, sim=self)
 
 
 class SimTransport(Transport):
     """Reads the device output due up to ``clock.now_ns()``; writes go to its commands."""
 
-    def __init__(self, url: str, clock: Clock, *, world: SimWorld) -> None:
+    def __init__(self, url: str, clock: Clock, *, sim: Simulator) -> None:
         super().__init__(url, clock)
         parts = urlsplit(url)
         placement = parts.netloc or parts.path.strip("/")
@@ -45,7 +62,7 @@ class SimTransport(Transport):
         if framing not in ("standard", "packet"):
             raise TransportError(f"{url}: framing must be standard or packet, not {framing!r}")
         self.placement = placement
-        self.device = device_for(world, placement, framing)
+        self.device = sim.device(placement, framing)
         try:
             self.host_baud: int | None = int(query["baud"]) if "baud" in query else None
         except ValueError:
@@ -57,6 +74,16 @@ class SimTransport(Transport):
     def connected(self) -> bool:
         """False after ``close()`` or while the device is disconnected."""
         return not self._closed and self.device.connected
+
+    @property
+    def baud(self) -> int | None:
+        """The host side's speed (None: matched to the device's, whatever it is)."""
+        return self.host_baud
+
+    @property
+    def device_id(self) -> str:
+        """The simulated device's id (registers 0x7F-0x84), known without asking it."""
+        return self.device.device_id
 
     def _matched(self) -> bool:
         return self.host_baud is None or self.host_baud == self.device.settings.baud
