@@ -149,6 +149,7 @@ class RunResult:
     outcomes: list[TrialOutcome]
     vdv_total_m_s175: float
     history: list[State]
+    interrupted_by: str | None = None  #: the stop signal that ended it (``Ctrl-C``, ``SIGTERM``)
 
     def to_pandas(self) -> Any:
         """One row per trial attempt."""
@@ -189,9 +190,11 @@ class Runner:
                  on_prompt: Callable[[Trial], None] | None = None, tick_s: float = 0.05,
                  max_tick_s: float | None = None, initial_vdv_m_s175: float = 0.0,
                  auto_redo: int = 1, reconnect_timeout_s: float = 60.0, plate: str = "plate",
-                 seat: str = "seat") -> None:
+                 seat: str = "seat", stop_requested: Callable[[], str | None] | None = None
+                 ) -> None:
         self.protocol, self.plan, self.rig, self.bus, self.clock = protocol, plan, rig, bus, clock
         self.exciter, self.operator, self.on_prompt = exciter, operator, on_prompt
+        self.stop_requested = stop_requested or (lambda: None)
         self.tick_s = tick_s
         self.max_tick_s = max_tick_s
         self.plate, self.seat = plate, seat
@@ -228,19 +231,31 @@ class Runner:
         self._reconnected = False
         self._next_reconnect_ns = 0
         self._message = ""
+        self.interrupted_by: str | None = None  #: the stop signal that ended the run
 
     # -- the loop ---------------------------------------------------------------------------
 
     def run(self) -> RunResult:
-        """Run to the end (done or aborted); Ctrl-C aborts cleanly."""
+        """Run to the end (done or aborted).
+
+        A stop signal (``stop_requested()`` names it, checked at every tick) aborts cleanly:
+        "interrupted by Ctrl-C" (or SIGTERM, SIGHUP). A ``KeyboardInterrupt`` (a caller that
+        left Python's default Ctrl-C handler in place) takes the same path.
+        """
         try:
             self._event("session_start", message=f"{self.plan.protocol}: "
                         f"{self.status.total} trials for {self.plan.subject}")
             self._next_trial()
             while self.state not in (S.DONE, S.ABORTED):
+                stop = self.stop_requested()
+                if stop is not None:
+                    self._abort(f"interrupted by {stop}")
+                    self.interrupted_by = stop
+                    break
                 self.step()
-        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP turned into one by the CLI
-            self._abort(f"interrupted by {str(exc) or 'Ctrl-C'}")
+        except KeyboardInterrupt as exc:
+            self.interrupted_by = str(exc) or "Ctrl-C"
+            self._abort(f"interrupted by {self.interrupted_by}")
         finally:
             self.exciter.stop()
         flush = getattr(self.rig, "flush", None)
@@ -255,7 +270,8 @@ class Runner:
         self._event("session_end", message=self._message,
                     outcome="completed" if self.state == S.DONE else "aborted")
         return RunResult(self.state, self._message, self.outcomes,
-                         self.guard.reading().vdv_total_m_s175, self.history)
+                         self.guard.reading().vdv_total_m_s175, self.history,
+                         self.interrupted_by)
 
     def step(self) -> None:
         """One tick: wait, poll and publish, take commands, advance the state."""

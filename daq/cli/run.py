@@ -11,11 +11,10 @@ import functools
 import math
 import os
 import re
-import signal
-import threading
 import uuid
-from collections.abc import Iterator
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from enum import StrEnum
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Annotated, Any
@@ -33,6 +32,7 @@ from daq.cli.live import (
     open_dashboard,
     planned_trials,
 )
+from daq.cli.stop_signals import StopSignals
 from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.stream import Bus, Event, StreamItem
 
@@ -201,10 +201,11 @@ def register(app: typer.Typer) -> None:
         path = _free_name(target.with_name(f"{target.stem}.resumed.mcap")) if in_place \
             else target
         path.parent.mkdir(parents=True, exist_ok=True)
-        code, complete, outcomes, copied = _record(
+        end = _record(
             proto, plan, session, done, rig, path, fast=fast, yes=yes or fast,
             operator=operator, notes=notes, live_opts=live_opts, rate_hz=rate,
             final_path=target, subject_info=subject_info, whole_plan=whole_plan)
+        code, complete, outcomes, copied = end.code, end.complete, end.outcomes, end.copied
         resume_hint = (f"daq run {protocol} --rig {rig} --subject {subject} --resume {path}"
                        f"{' --fast' if fast else ''}")
         if session is not None and resume is not None:
@@ -283,16 +284,45 @@ def _next_steps(path: Path, protocol: str, rig: str, subject: str, planned: int,
         typer.echo(f"to analyse it:   analyze {path} --out out/{path.stem}")
 
 
+class ExitReason(StrEnum):
+    """Why a recording ended; ``code`` is the exit status the command gives for it."""
+
+    DONE = "done"
+    ABORTED = "aborted"  #: by the operator, the exposure limit or a lost sensor
+    INTERRUPTED = "interrupted"  #: by a stop signal: Ctrl-C, SIGTERM, SIGHUP
+    WRITE_ERROR = "write error"
+    RIG_ERROR = "rig error"
+
+    @property
+    def code(self) -> int:
+        """0 done, 1 aborted or write error, 2 a rig that cannot be opened, 130 interrupted."""
+        return {"done": 0, "interrupted": 130, "rig error": 2}.get(self.value, 1)
+
+
+@dataclass
+class RecordingEnd:
+    """How ``_record`` ended: why, whether the file was closed complete, the run's trial
+    outcomes, and what a resume copied."""
+
+    reason: ExitReason
+    complete: bool = False
+    outcomes: list[Any] = field(default_factory=list)
+    copied: Any = None
+
+    @property
+    def code(self) -> int:
+        """The command's exit status."""
+        return self.reason.code
+
+
 def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, path: Path, *,
             fast: bool, yes: bool, operator: str, notes: str,
             live_opts: LiveOptions, rate_hz: float | None = None,
             final_path: Path | None = None,
             subject_info: dict[str, str] | None = None,
-            whole_plan: Any = None) -> tuple[int, bool, list[Any], Any]:
+            whole_plan: Any = None) -> RecordingEnd:
     """Run and record (``rate_hz``: the simulated rig's rate, Hz; ``whole_plan``: the plan
-    before a resume took out its ``done`` trials, for the dashboard); returns the exit code
-    (0 done, 1 aborted or write error, 130 interrupted: Ctrl-C, SIGTERM, SIGHUP), whether
-    the file was closed complete, the run's trial outcomes, and what a resume copied."""
+    before a resume took out its ``done`` trials, for the dashboard); returns how it ended."""
     from daq.cli.wiring import make_rig
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
@@ -309,7 +339,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
                       else make_rig(rig_spec, clock, rate_hz=rate_hz))
     except (RigError, OSError, ValueError) as exc:
         typer.echo(f"error: --rig: {exc}", err=True)
-        return 2, False, [], None
+        return RecordingEnd(ExitReason.RIG_ERROR)
     try:
         # fsync protects against power loss, which a simulated run does not meet; the page
         # cache survives a killed process, so --fast keeps its crash safety without it.
@@ -317,11 +347,9 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
     except SessionWriteError as exc:
         rig.close()
         typer.echo(f"error: {exc}", err=True)
-        return 1, False, [], None
+        return RecordingEnd(ExitReason.WRITE_ERROR)
     dash = None
-    code, complete = 1, False
-    outcomes: list[Any] = []
-    copied = None
+    end = RecordingEnd(ExitReason.WRITE_ERROR)
     try:
         md = session_metadata(
             proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
@@ -338,7 +366,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             writer.add_metadata(name, rec)
         writer.add_attachment("protocol.toml", "application/toml", proto.text.encode())
         if session is not None and done:
-            copied = writer.copy_trials_from(session, sorted(done))
+            end.copied = writer.copy_trials_from(session, sorted(done))
         bus = Bus()
         bus.subscribe(writer, critical=True, name="session file")
         t0_ns = clock.now_ns()
@@ -362,56 +390,36 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         # Polling costs mostly per call, so a simulated run steps its clock up to 1 s of session
         # time per poll, never past a deadline of the runner (the sensors still cut 100 ms
         # batches); a real one polls every 50 ms, for commands to act at once.
+        stop = StopSignals()
         runner = Runner(proto, plan, rig, bus, clock, exciter, op, on_prompt=on_prompt,
                         tick_s=0.1 if fast else 0.05, max_tick_s=4.0 if fast else None,
-                        initial_vdv_m_s175=carried)
+                        initial_vdv_m_s175=carried, stop_requested=stop.requested)
         try:
-            with _signals_end_the_run():
+            with stop:
                 result = runner.run()
         finally:
             close = getattr(op, "close", None)
             if callable(close):
                 close()
         writer.close()
-        complete = True
-        outcomes = result.outcomes
+        end.complete, end.outcomes = True, result.outcomes
+        end.reason = (ExitReason.DONE if result.state.value == "done"
+                      else ExitReason.ABORTED if result.interrupted_by is None
+                      else ExitReason.INTERRUPTED)
         size_mb = path.stat().st_size / 1e6
         # a resumed session is written beside its input, which it replaces once complete
         typer.echo(f"{result.message}; session file {final_path or path} ({size_mb:.1f} MB)")
-        if result.state.value == "done":
-            code = 0
-        elif "interrupted by" in result.message:
-            code = 130
     except SessionWriteError as exc:
         typer.echo(f"error: recording stopped: {exc}", err=True)
         typer.echo(f"the file {path} is readable up to the last complete chunk", err=True)
-        code = 1
+        end.reason = ExitReason.WRITE_ERROR
     finally:
         with contextlib.suppress(SessionWriteError):
             writer.close()
         if dash is not None:
             dash.close()
         rig.close()
-    return code, complete, outcomes, copied
-
-
-@contextlib.contextmanager
-def _signals_end_the_run() -> Iterator[None]:
-    """A closed terminal (SIGHUP) or a plain kill (SIGTERM) ends the run as Ctrl-C does: the
-    trial in progress is aborted with its reason and the session file is completed."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set from the main thread (e.g. some test runners)
-        return
-
-    def interrupt(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    old = {s: signal.signal(s, interrupt) for s in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    return end
 
 
 def _kept_vdv(session: Any) -> float:

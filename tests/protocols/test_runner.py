@@ -333,6 +333,54 @@ def test_ctrl_c_ends_with_a_complete_file(tmp_path: Path) -> None:
     assert len(s.samples("seat").t_ns) == r.rig.delivered // 4
 
 
+def test_stop_signal_is_data_read_at_the_next_tick(tmp_path: Path) -> None:
+    """A stop signal only sets a flag; the loop reads it at its next tick and takes the same
+    clean path as Ctrl-C, naming the signal."""
+    import os
+    import signal
+
+    from daq.cli.stop_signals import StopSignals
+
+    path = tmp_path / "s.mcap"
+    writer = SessionWriter(path, fsync=False)
+    stop = StopSignals()
+    st: list[RunStatus] = []
+
+    def update(s: RunStatus) -> None:
+        st.append(replace(s))
+        if s.state == State.HOLDING and s.trial is not None and s.trial.trial_id == IDS[1]:
+            os.kill(os.getpid(), signal.SIGTERM)  # the handler only records it
+
+    r = Run(operator=AutoOperator(on_update=update), writer=writer)
+    r.runner.stop_requested = stop.requested
+    with stop:
+        res = r.run()
+    writer.close()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # put back on exit
+    assert res.state == State.ABORTED
+    assert res.interrupted_by == "SIGTERM"
+    assert res.message == "aborted: interrupted by SIGTERM"
+    s = open_session(path)
+    assert not s.truncated
+    assert [(t.trial_id, t.status) for t in s.trials()] == [(IDS[0], "completed"),
+                                                            (IDS[1], "aborted")]
+
+
+def test_second_ctrl_c_forces_out() -> None:
+    """The first Ctrl-C is a request; a second one before it was taken raises at once."""
+    import os
+    import signal
+
+    from daq.cli.stop_signals import StopSignals
+
+    with StopSignals() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.requested() == "Ctrl-C"
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_parse_command() -> None:
     assert parse_command("s too painful") == Command("skip", "too painful")
     assert parse_command("n") == Command("no")
