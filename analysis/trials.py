@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from daq.dsp import estimators, iso2631
 from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
+from daq.events import EventKind, Outcome
 from daq.stream import HEAD_PLACEMENTS
 
 #: Where STHT is reported: each head sensor, and ``head``, the mean of their two STHTs.
@@ -96,7 +97,7 @@ class TrialResult:
     @property
     def usable(self) -> bool:
         """Completed and free of flags that make its numbers meaningless."""
-        return self.status == "completed" and not (EXCLUDING & set(self.flags))
+        return self.status == Outcome.COMPLETED and not (EXCLUDING & set(self.flags))
 
     def row(self) -> dict[str, Any]:
         """One flat row for ``trials.csv``."""
@@ -345,7 +346,7 @@ def seat_exposure(t_ns: NDArray[np.int64], ax: ArrayLike, ay: ArrayLike, az: Arr
             hold_end = r.hold_end_ns if r.hold_end_ns is not None else r.end_ns
             hold4 = part(r.hold_start_ns, hold_end)
             holds4 += hold4
-            completed4 += hold4 if r.status == "completed" else 0.0
+            completed4 += hold4 if r.status == Outcome.COMPLETED else 0.0
         attempts.append(AttemptDose(
             str(r.trial_id), int(getattr(r, "attempt", 1) or 1), str(r.posture or ""),
             float(r.frequency_hz or float("nan")), str(r.status), s_of(r.start_ns),
@@ -380,7 +381,7 @@ def guard_readings(events: Iterable[Any], metadata: dict[str, dict[str, str]]) -
 def guard_series(events: Iterable[Any]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Times (ns) and totals (m/s^1.75) of the live guard's readings, in time order."""
     pairs = sorted((int(e.t_ns), float(e.extra["vdv_total_m_s175"])) for e in events
-                   if e.kind == "exposure" and "vdv_total_m_s175" in e.extra)
+                   if e.kind == EventKind.EXPOSURE and "vdv_total_m_s175" in e.extra)
     return (np.array([p[0] for p in pairs], np.int64),
             np.array([p[1] for p in pairs], np.float64))
 
@@ -565,14 +566,14 @@ def analyze_session(path: str) -> SessionAnalysis:
     if "plate" not in session.placements:
         warnings.append("no plate sensor: drive frequency measured on the seat, "
                         "seat/plate agreement not checked")
-    done = [r for r in records if r.status == "completed" and r.hold_start_ns is not None
+    done = [r for r in records if r.status == Outcome.COMPLETED and r.hold_start_ns is not None
             and r.hold_end_ns is not None]
     found, exposure = extract_windows(session, done, dose_records=records)
     windows = iter(found)
     results: list[TrialResult] = []
     for rec in records:
         meta = _records_meta(rec)
-        if rec.status == "completed" and rec.hold_start_ns is not None \
+        if rec.status == Outcome.COMPLETED and rec.hold_start_ns is not None \
                 and rec.hold_end_ns is not None:
             results.append(analyze_trial(meta, next(windows)))
         else:
@@ -616,7 +617,7 @@ def hold_settings(records: list[Any]) -> dict[str, Any]:
     """Hold, settle and amplitude settings recorded with the first completed trial."""
     for r in records:
         extra = getattr(r, "extra", None) or {}
-        if r.status == "completed" and extra:
+        if r.status == Outcome.COMPLETED and extra:
             return {k: extra[k] for k in ("hold_s", "settle_s", "amplitude_mm") if k in extra}
     return {}
 
@@ -626,7 +627,7 @@ def merge(analyses: list[SessionAnalysis]) -> SessionAnalysis:
     by_id: dict[str, TrialResult] = {}
     for a in analyses:
         for r in a.trials:
-            if r.trial_id not in by_id or r.status == "completed":
+            if r.trial_id not in by_id or r.status == Outcome.COMPLETED:
                 by_id[r.trial_id] = r
     first = analyses[0]
     return SessionAnalysis(sources=[s for a in analyses for s in a.sources],

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from daq.events import Event as Event  # a stream item; the event grammar is daq.events
 
 log = logging.getLogger(__name__)
 
@@ -57,24 +58,6 @@ class SampleBatch:
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
-
-
-@dataclass(frozen=True)
-class Event:
-    """Something that happened in a session: a runner state change, an operator action."""
-
-    t_ns: int
-    #: session_start, session_end, prompt, settle, hold_start, hold_end, rest, skip, redo,
-    #: abort, pause, resume, note, warning, trial_end, exposure, override
-    kind: str
-    trial_id: str | None = None
-    posture: str | None = None
-    frequency_hz: float | None = None
-    repeat: int | None = None
-    #: for trial_end: completed | skipped | aborted | invalid
-    outcome: str | None = None
-    message: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

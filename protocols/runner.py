@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from daq.clock import Clock
 from daq.dsp.signals import drive_frequency, vertical_acceleration
+from daq.events import EventKind, Outcome
 from daq.stream import Bus, Event, Health, SampleBatch, StreamItem
 from protocols.definition import Plan, Trial
 from protocols.definition import Protocol as ProtocolDef
@@ -160,7 +161,7 @@ class RunResult:
     @property
     def completed(self) -> list[str]:
         """Ids of the completed trials."""
-        return [o.trial_id for o in self.outcomes if o.outcome == "completed"]
+        return [o.trial_id for o in self.outcomes if o.outcome == Outcome.COMPLETED]
 
 
 def _health_list(h: Any) -> list[Health]:
@@ -243,7 +244,7 @@ class Runner:
         left Python's default Ctrl-C handler in place) takes the same path.
         """
         try:
-            self._event("session_start", message=f"{self.plan.protocol}: "
+            self._event(EventKind.SESSION_START, message=f"{self.plan.protocol}: "
                         f"{self.status.total} trials for {self.plan.subject}")
             self._next_trial()
             while self.state not in (S.DONE, S.ABORTED):
@@ -266,9 +267,9 @@ class Runner:
                     self._guard_add(item)
         # the guard's last word, with every seat sample counted (what a resume carries over),
         # then the end of the session: the last event of the file
-        self._event("exposure", **self.guard.reading().as_extra())
-        self._event("session_end", message=self._message,
-                    outcome="completed" if self.state == S.DONE else "aborted")
+        self._event(EventKind.EXPOSURE, **self.guard.reading().as_extra())
+        self._event(EventKind.SESSION_END, message=self._message,
+                    outcome=Outcome.COMPLETED if self.state == S.DONE else Outcome.ABORTED)
         return RunResult(self.state, self._message, self.outcomes,
                          self.guard.reading().vdv_total_m_s175, self.history,
                          self.interrupted_by)
@@ -356,12 +357,12 @@ class Runner:
         elif self.state == S.SETTLING and now >= self._phase_end_ns:
             self._goto(S.HOLDING)
             hold_s = self._t.hold_s - self._t.settle_s
-            self._trial_event("hold_start", duration_s=hold_s)
+            self._trial_event(EventKind.HOLD_START, duration_s=hold_s)
             self._phase_end_ns = now + self._ns(hold_s)
         elif self.state == S.HOLDING and now >= self._phase_end_ns:
-            self._trial_event("hold_end")
+            self._trial_event(EventKind.HOLD_END)
             self._end_vibration()
-            self._end_trial("completed", "")
+            self._end_trial(Outcome.COMPLETED, "")
             self._rest_or_next()
         elif self.state == S.RESTING and now >= self._phase_end_ns:
             self._next_trial()
@@ -391,8 +392,8 @@ class Runner:
             if t.status == "skipped":
                 self._trial = t
                 self._attempts[t.trial_id] = self._attempts.get(t.trial_id, 0) + 1
-                self._trial_event("skip", message=t.reason)
-                self._end_trial("skipped", t.reason)
+                self._trial_event(EventKind.SKIP, message=t.reason)
+                self._end_trial(Outcome.SKIPPED, t.reason)
                 continue
             self._start_trial(t)
             return
@@ -407,7 +408,7 @@ class Runner:
         self._measured_hz = None
         posture = self.protocol.posture(t.posture)
         motor = f"set the motor to {t.frequency_hz:g} Hz ({self.protocol.amplitude_mm:g} mm)"
-        self._trial_event("prompt",
+        self._trial_event(EventKind.PROMPT,
                           message=f"Tell the subject: {posture.instruction} Then {motor}.",
                           instruction=posture.instruction, motor_hz=t.frequency_hz,
                           amplitude_mm=self.protocol.amplitude_mm, hold_s=t.hold_s,
@@ -448,7 +449,7 @@ class Runner:
             self._locking = False
             self._measured_hz = f_meas
             self._goto(S.SETTLING)
-            self._trial_event("settle", message=f"frequency lock: plate at {f_meas:.3f} Hz",
+            self._trial_event(EventKind.SETTLE, message=f"frequency lock: plate at {f_meas:.3f} Hz",
                               measured_hz=round(f_meas, 4), duration_s=self._t.settle_s)
             self.watchdog.arm(now)
             self._phase_end_ns = now + self._ns(self._t.settle_s)
@@ -458,7 +459,7 @@ class Runner:
         got = "no drive on the plate" if f_meas is None else f"plate at {f_meas:.2f} Hz"
         reason = (f"frequency lock failed: {got}, scheduled {self._t.frequency_hz:g} Hz "
                   f"(tolerance {tol:g} Hz)")
-        self._trial_event("warning", message=reason)
+        self._trial_event(EventKind.WARNING, message=reason)
         self.exciter.stop()
         self._locking = False
 
@@ -495,14 +496,14 @@ class Runner:
         if self._guard_attempt == (t.trial_id, self._attempts.get(t.trial_id)):
             r = self.guard.end()  # an attempt that was prompted: its share of the dose
             self.status.exposure = r
-            self._trial_event("exposure", **r.as_extra())
-        self._trial_event("trial_end", outcome=outcome, message=reason,
+            self._trial_event(EventKind.EXPOSURE, **r.as_extra())
+        self._trial_event(EventKind.TRIAL_END, outcome=outcome, message=reason,
                           measured_hz=self._measured_hz)
         o = TrialOutcome(t.trial_id, t.posture, t.frequency_hz, t.repeat,
                          self._attempts.get(t.trial_id, 1), outcome, reason, self._measured_hz)
         self.outcomes.append(o)
         self._prev = o
-        if outcome == "completed":
+        if outcome == Outcome.COMPLETED:
             self.status.done += 1
         self.status.messages.append(f"{t.trial_id}: {outcome}" + (f" ({reason})" if reason else ""))
         del self.status.messages[:-5]
@@ -514,15 +515,16 @@ class Runner:
         self._goto(S.RESTING)
         rest_s = self._t.rest_s or self.protocol.rest_s
         self._phase_end_ns = self.clock.now_ns() + self._ns(rest_s)
-        self._trial_event("rest", message=f"rest {rest_s:g} s", rest_s=rest_s, duration_s=rest_s)
+        self._trial_event(EventKind.REST, message=f"rest {rest_s:g} s", rest_s=rest_s,
+                          duration_s=rest_s)
 
     def _skip(self, reason: str) -> None:
         if self.state in _VIBRATING:
             self._end_vibration()
         self.exciter.stop()
         self._locking = False
-        self._trial_event("skip", message=reason)
-        self._end_trial("skipped", reason)
+        self._trial_event(EventKind.SKIP, message=reason)
+        self._end_trial(Outcome.SKIPPED, reason)
         self._rest_or_next()
 
     def _interrupt(self, outcome: str, reason: str) -> None:
@@ -542,17 +544,17 @@ class Runner:
             if self.state in _IN_TRIAL:
                 # Every prompt gets its trial_end, so the file shows each attempt whole.
                 self._question = None
-                self._interrupt("aborted", reason)
+                self._interrupt(Outcome.ABORTED, reason)
             self._resume_to = S.PROMPTING
         self._goto(S.PAUSED)
-        self._trial_event("pause", message=reason)
+        self._trial_event(EventKind.PAUSE, message=reason)
 
     def _resume(self) -> None:
         if self.state != S.PAUSED:
             return
         self._recovering = []
         self._question = None
-        self._trial_event("resume")
+        self._trial_event(EventKind.RESUME)
         if self._resume_to == S.RESTING:
             self._goto(S.RESTING)
             self._phase_end_ns = self.clock.now_ns() + self._paused_left_ns
@@ -565,10 +567,10 @@ class Runner:
         if self.state in _IN_TRIAL and self._trial is not None:
             if self.state in _VIBRATING:
                 self._end_vibration()
-            self._end_trial("aborted", reason)
+            self._end_trial(Outcome.ABORTED, reason)
         self.exciter.stop()
         self._question = None
-        self._trial_event("abort", message=reason)
+        self._trial_event(EventKind.ABORT, message=reason)
         self._goto(S.ABORTED)
         self._message = f"aborted: {reason}"
 
@@ -603,7 +605,7 @@ class Runner:
 
             def override() -> None:
                 self._overridden = True
-                self._event("override", message=f"operator overrode the {reason}")
+                self._event(EventKind.OVERRIDE, message=f"operator overrode the {reason}")
                 self._resume()
 
             self._ask(f"{reason}. Override and go on (y) or abort the session (n)?", False,
@@ -612,11 +614,11 @@ class Runner:
     def _sensor_fault(self, faults: list[Fault], now: int) -> None:
         reason = "; ".join(f.reason for f in faults)
         for f in faults:
-            self._trial_event("warning", message=f.reason, placement=f.placement)
-        self._interrupt("invalid", reason)
+            self._trial_event(EventKind.WARNING, message=f.reason, placement=f.placement)
+        self._interrupt(Outcome.INVALID, reason)
         self._goto(S.PAUSED)
         self._resume_to = S.PROMPTING
-        self._trial_event("pause", message=f"watchdog: {reason}")
+        self._trial_event(EventKind.PAUSE, message=f"watchdog: {reason}")
         self._recovering = faults
         self._recover_since_ns = now
         self._reconnected = False
@@ -643,19 +645,19 @@ class Runner:
         # Healthy again once every sensor has delivered (and reported) since the reconnect.
         if self._reconnected and not self.watchdog.check(now):
             self._recovering = []
-            self._trial_event("warning", message="sensors recovered")
+            self._trial_event(EventKind.WARNING, message="sensors recovered")
             t = self._queue[0]
             auto = self._auto_redos.get(t.trial_id, 0) < self.auto_redo
 
             def redo() -> None:
                 self._auto_redos[t.trial_id] = self._auto_redos.get(t.trial_id, 0) + 1
-                self._trial_event("redo", message="redo after sensor fault")
+                self._trial_event(EventKind.REDO, message="redo after sensor fault")
                 self._resume()
 
             def skip() -> None:
                 self._queue.popleft()
                 self._trial = t
-                self._trial_event("resume")
+                self._trial_event(EventKind.RESUME)
                 self._goto(S.PROMPTING)
                 self._skip("sensor fault; redo declined")
 
@@ -690,7 +692,7 @@ class Runner:
         if st in (S.DONE, S.ABORTED):
             return
         if k == "note":
-            self._trial_event("note", message=text)
+            self._trial_event(EventKind.NOTE, message=text)
         elif k in ("yes", "no"):
             q, self._question = self._question, None
             if q is not None:
@@ -719,8 +721,8 @@ class Runner:
             t = self._queue.popleft()
             prev, self._trial = self._trial, t
             self._attempts[t.trial_id] = self._attempts.get(t.trial_id, 0) + 1
-            self._trial_event("skip", message=reason)
-            self._end_trial("skipped", reason)
+            self._trial_event(EventKind.SKIP, message=reason)
+            self._end_trial(Outcome.SKIPPED, reason)
             self._trial = prev
             if st == S.PAUSED:
                 self._recovering, self._question = [], None
@@ -730,20 +732,20 @@ class Runner:
     def _cmd_redo(self) -> None:
         st = self.state
         if st in _VIBRATING:
-            self._trial_event("redo", message="redo requested by operator")
-            self._interrupt("invalid", "redo requested by operator")
+            self._trial_event(EventKind.REDO, message="redo requested by operator")
+            self._interrupt(Outcome.INVALID, "redo requested by operator")
             self._next_trial()
         elif st == S.PROMPTING:
-            self._trial_event("redo", message="prompt repeated")
+            self._trial_event(EventKind.REDO, message="prompt repeated")
             self._question = None
-            self._interrupt("aborted", "prompt repeated by operator")
+            self._interrupt(Outcome.ABORTED, "prompt repeated by operator")
             self._next_trial()
         elif st == S.PAUSED and self._question is not None and self._recovering:
             self.command(Command("yes"))
-        elif st == S.RESTING and self._prev is not None and self._prev.outcome != "completed":
+        elif st == S.RESTING and self._prev is not None and self._prev.outcome != Outcome.COMPLETED:
             t = next(x for x in self.plan.trials if x.trial_id == self._prev.trial_id)
             self._queue.appendleft(t)
-            self._trial_event("redo", message=f"{t.trial_id} queued again")
+            self._trial_event(EventKind.REDO, message=f"{t.trial_id} queued again")
         else:
             self.status.messages.append("redo: nothing to redo (completed trials are kept)")
 

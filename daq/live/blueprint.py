@@ -18,6 +18,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
+from daq.events import WARN_KINDS, EventKind, Outcome
 from daq.stream import HEAD_PLACEMENTS, PLACEMENTS, Event
 
 #: Timeline of every live entity: session-clock time as a duration.
@@ -74,7 +75,6 @@ EXPOSURE_SERIES: dict[str, tuple[str, str, str]] = {
 }
 
 #: Event kinds shown as warnings in the event log (besides aborted and invalid outcomes).
-WARN_KINDS = frozenset({"warning", "abort", "skip", "redo", "override"})
 
 
 def trial_label(posture: str | None, frequency_hz: float | None, repeat: int | None) -> str:
@@ -94,7 +94,7 @@ def event_line(ev: Event, t_s: float | None = None) -> tuple[str, bool] | None:
     given: the log's own time column is cut short in a narrow panel) and whether it is a
     warning; None for an exposure reading (about once a second during holds: plotted under
     EXPOSURE, not logged)."""
-    if ev.kind == "exposure":
+    if ev.kind == EventKind.EXPOSURE:
         return None
     words = [] if t_s is None else [clock_text(t_s)]
     words.append(ev.kind)
@@ -104,7 +104,8 @@ def event_line(ev: Event, t_s: float | None = None) -> tuple[str, bool] | None:
         words.append(ev.outcome)
     if ev.message:
         words.append(f"— {ev.message}")
-    return " ".join(words), ev.kind in WARN_KINDS or ev.outcome in ("aborted", "invalid")
+    warn = ev.kind in WARN_KINDS or ev.outcome in (Outcome.ABORTED, Outcome.INVALID)
+    return " ".join(words), warn
 
 
 def exposure_values(ev: Event) -> dict[str, float]:

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from daq.dsp.estimators import head_stht
 from daq.dsp.signals import G_M_S2
+from daq.events import TRIAL_KINDS, EventKind, Outcome
 from daq.live import blueprint as bp
 from daq.live.card import CardState, Progress, trial_card
 from daq.live.curves import Curve, CurvePlot, LivePoint, model_at
@@ -49,7 +50,6 @@ Estimator = Callable[[Series, Series, Series, float], complex]
 #: posture -> (frequencies_hz, |STHT|) of the model, drawn beside the measured curve.
 ModelCurves = Mapping[str, tuple[Any, Any]]
 
-TRIAL_KINDS = ("prompt", "settle", "hold_start", "hold_end", "trial_end", "rest")
 _PHASE_NAMES = {
     "prompt": "announced", "settle": "settling", "hold_start": "hold (steady)",
     "hold_end": "hold over", "trial_end": "done", "rest": "rest",
@@ -564,14 +564,14 @@ class Dashboard:
             self._at(t_s)
             self._trial = ev
             self._phase_start_s = t_s
-            if ev.kind == "prompt":
+            if ev.kind == EventKind.PROMPT:
                 self._live, self._pending_hold = {}, {}
                 self._guard(self._scale_accel, ev)
                 if ev.posture is not None:  # this posture's curve, without the last hold's point
                     # the frame again too: a late viewer gets the newest data first
                     self._plot.forget()
                     self._guard(self._draw_curve, ev.posture)
-            elif ev.kind == "hold_start":
+            elif ev.kind == EventKind.HOLD_START:
                 self._in_hold = True
                 self._live = {}
                 self._last_estimate_s = t_s
@@ -582,27 +582,27 @@ class Dashboard:
                 # a new line per hold, not one joined across the session
                 for loc in (*bp.LOCATIONS, "model"):
                     self._guard(self._log, f"{bp.STHT_LIVE}/{loc}", rr.Clear(recursive=False))
-            elif ev.kind == "hold_end" and self._in_hold:
+            elif ev.kind == EventKind.HOLD_END and self._in_hold:
                 self._in_hold = False
                 self._guard(self._finish_hold, ev)
-            elif ev.kind == "trial_end":
+            elif ev.kind == EventKind.TRIAL_END:
                 self._in_hold = False
-                if ev.outcome in (None, "completed", "skipped"):
+                if ev.outcome in (None, Outcome.COMPLETED, Outcome.SKIPPED):
                     self.progress.finish(ev.trial_id)
-                if ev.outcome in (None, "completed"):
+                if ev.outcome in (None, Outcome.COMPLETED):
                     self._guard(self._add_to_curve, ev)
                 self._pending_hold = {}
             self._guard(self._log_phase, ev)
             self._card = self._card_for(ev)
             self._guard(self._log_card)
-        elif ev.kind == "exposure":
+        elif ev.kind == EventKind.EXPOSURE:
             self._guard(self._log_exposure, ev)
-        elif ev.kind in ("pause", "resume", "session_end"):
+        elif ev.kind in (EventKind.PAUSE, EventKind.RESUME, EventKind.SESSION_END):
             self._card = replace(
-                self._card, paused=(ev.message or "paused") if ev.kind == "pause" else "",
-                ended=(ev.outcome or "ended") if ev.kind == "session_end" else "")
+                self._card, paused=(ev.message or "paused") if ev.kind == EventKind.PAUSE else "",
+                ended=(ev.outcome or "ended") if ev.kind == EventKind.SESSION_END else "")
             self._guard(self._log_card)
-        elif ev.kind == "skip" and ev.trial_id and self._trial is not None \
+        elif ev.kind == EventKind.SKIP and ev.trial_id and self._trial is not None \
                 and ev.trial_id != self._trial.trial_id:
             self.progress.finish(ev.trial_id)  # a trial skipped between trials
 
@@ -612,10 +612,11 @@ class Dashboard:
         dur = extra.get("duration_s")
         attempt = extra.get("attempt")
         nxt = None
-        if ev.kind == "rest":
+        if ev.kind == EventKind.REST:
             upcoming = self.progress.upcoming(ev.trial_id)
             nxt = upcoming[0] if upcoming else None
-        instruction = extra.get("instruction") if ev.kind == "prompt" else self._card.instruction
+        instruction = (extra.get("instruction") if ev.kind == EventKind.PROMPT
+                       else self._card.instruction)
         return replace(
             self._card, trial_id=ev.trial_id, posture=ev.posture,
             frequency_hz=ev.frequency_hz, repeat=ev.repeat,
@@ -637,7 +638,7 @@ class Dashboard:
     def _log_phase(self, ev: Event) -> None:
         self._at(self._sec(ev.t_ns))
         label = bp.trial_label(ev.posture, ev.frequency_hz, ev.repeat)
-        state = "rest" if ev.kind == "rest" else f"{label} {_PHASE_NAMES[ev.kind]}"
+        state = "rest" if ev.kind == EventKind.REST else f"{label} {_PHASE_NAMES[ev.kind]}"
         self._log(bp.PHASE, rr.StateChange(state=state))
 
     def _card_now(self) -> CardState:

@@ -18,13 +18,13 @@ from __future__ import annotations
 import mmap
 import os
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 import zstandard
 
+from daq.events import EventKind, Outcome, TrialRecord, build_trials
 from daq.session import schemas
 from daq.session.counts import (
     Loss,
@@ -140,24 +140,6 @@ def _table(names: tuple[str, ...], parts: list[tuple[Any, Any]], firsts: list[An
     batches = ((np.concatenate(firsts), np.concatenate(counts)) if firsts
                else (np.empty(0, np.int64), np.empty(0, np.int64)))
     return SampleTable(t_ns, {name: block[i] for i, name in enumerate(names)}, batches=batches)
-
-
-@dataclass
-class TrialRecord:
-    """One attempt at one trial, rebuilt from the trial events (times in session ns)."""
-
-    trial_id: str
-    posture: str | None
-    frequency_hz: float | None
-    repeat: int | None
-    status: str  #: completed | skipped | aborted | invalid
-    reason: str
-    start_ns: int
-    end_ns: int
-    hold_start_ns: int | None = None
-    hold_end_ns: int | None = None
-    attempt: int = 1  #: 1 for the first attempt of this trial id, 2 for its first redo, ...
-    extra: dict[str, Any] = field(default_factory=dict)  #: the prompt's and trial_end's extra
 
 
 class Session:
@@ -689,8 +671,8 @@ def mark_losses(records: list[TrialRecord], events: list[Event], found: list[Los
     (or its first event, if the prompt is lost) and before its trial_end (or, without one,
     up to the next event kept). Samples lost outside the steady window are noted only.
     """
-    prompts = {(e.trial_id, e.t_ns) for e in events if e.kind == "prompt"}
-    ends = {(e.trial_id, e.t_ns) for e in events if e.kind == "trial_end"}
+    prompts = {(e.trial_id, e.t_ns) for e in events if e.kind == EventKind.PROMPT}
+    ends = {(e.trial_id, e.t_ns) for e in events if e.kind == EventKind.TRIAL_END}
     lost_events = [x for x in found if x.topic == schemas.EVENTS_TOPIC]
     lost_samples = [x for x in found if x.topic.startswith(schemas.SAMPLES_PREFIX)]
     for rec in records:
@@ -712,64 +694,9 @@ def mark_losses(records: list[TrialRecord], events: list[Event], found: list[Los
                 noted.append(f"{what} outside its steady window lost in a damaged part")
         if noted:
             rec.extra["damage"] = "; ".join(noted)
-        if why and (rec.status == "completed" or rec.reason == "no trial_end recorded"):
-            rec.status = "invalid"
+        if why and (rec.status == Outcome.COMPLETED or rec.reason == "no trial_end recorded"):
+            rec.status = Outcome.INVALID
             rec.reason = "; ".join(why)
-
-
-def build_trials(events: list[Event], *, truncated: bool = False) -> list[TrialRecord]:
-    """Rebuild trial attempts from events: one record per prompt (or lone trial_end).
-
-    An attempt without a trial_end is ``aborted``: "file truncated" if the file was cut,
-    otherwise "no trial_end recorded". A redo is a separate record with ``attempt`` > 1.
-    A lone trial_end (its prompt lost, or a skipped trial) starts at the first event of its
-    trial seen since the last attempt.
-    """
-    done: list[TrialRecord] = []
-    open_: dict[str, TrialRecord] = {}
-    attempts: dict[str, int] = {}
-    orphan: dict[str, int] = {}  # first time of a trial's events without an open attempt
-
-    def start(ev: Event, tid: str) -> TrialRecord:
-        attempts[tid] = attempts.get(tid, 0) + 1
-        return TrialRecord(tid, ev.posture, ev.frequency_hz, ev.repeat, "aborted", "",
-                           ev.t_ns, ev.t_ns, attempt=attempts[tid], extra=dict(ev.extra))
-
-    def close(rec: TrialRecord, status: str, reason: str) -> None:
-        rec.status, rec.reason = status, reason
-        done.append(rec)
-
-    for ev in events:
-        tid = ev.trial_id
-        if tid is None:
-            continue
-        if ev.kind == "prompt":
-            if tid in open_:
-                close(open_.pop(tid), "aborted", "prompted again before its trial_end")
-            open_[tid] = start(ev, tid)
-            orphan.pop(tid, None)
-            continue
-        rec = open_.get(tid)
-        if rec is None:
-            if ev.kind != "trial_end":
-                orphan.setdefault(tid, ev.t_ns)
-                continue
-            rec = start(ev, tid)
-            rec.start_ns = min(orphan.pop(tid, ev.t_ns), ev.t_ns)
-        rec.end_ns = max(rec.end_ns, ev.t_ns)
-        if ev.kind == "hold_start":
-            rec.hold_start_ns = ev.t_ns
-        elif ev.kind == "hold_end":
-            rec.hold_end_ns = ev.t_ns
-        elif ev.kind == "trial_end":
-            open_.pop(tid, None)
-            rec.extra.update(ev.extra)
-            close(rec, ev.outcome or "completed", ev.message)
-    why = "file truncated" if truncated else "no trial_end recorded"
-    for rec in open_.values():
-        close(rec, "aborted", why)
-    done.sort(key=lambda r: (r.start_ns, r.attempt))
-    return done
 
 
 def open_session(path: str | os.PathLike[str]) -> Session:

@@ -6,9 +6,12 @@ source of truth in code. The writer and the reader both import it, so they canno
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
+import types
+import typing
 from dataclasses import asdict
 from typing import Any
 
@@ -171,45 +174,39 @@ _TIME = {
     "type": "object",
     "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
 }
-_OPT_STR = {"type": ["string", "null"]}
 
-EVENT_SCHEMA: dict[str, Any] = {
-    "title": "wbv.Event",
-    "description": "A session event; times are session-clock integer ns.",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "t_ns": {"type": "integer"},
-        "kind": {"type": "string"},
-        "trial_id": _OPT_STR,
-        "posture": _OPT_STR,
-        "frequency_hz": {"type": ["number", "null"]},
-        "repeat": {"type": ["integer", "null"]},
-        "outcome": _OPT_STR,
-        "message": {"type": "string"},
-        "extra": {"type": "object"},
-    },
-}
+_JSON_TYPES: dict[Any, str] = {int: "integer", float: "number", str: "string", bool: "boolean",
+                               type(None): "null", dict: "object"}
 
-HEALTH_SCHEMA: dict[str, Any] = {
-    "title": "wbv.Health",
-    "description": "Sensor health over the last ~1 s; counters are totals since start.",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "placement": {"type": "string"},
-        "t_ns": {"type": "integer"},
-        "configured_hz": {"type": "number"},
-        "delivered_hz": {"type": "number"},
-        "frames": {"type": "integer"},
-        "checksum_errors": {"type": "integer"},
-        "skipped_bytes": {"type": "integer"},
-        "suspected_drops": {"type": "integer"},
-        "connected": {"type": "boolean"},
-        "battery_v": {"type": ["number", "null"]},
-        "message": {"type": "string"},
-    },
-}
+
+def dataclass_schema(cls: type, title: str, description: str) -> dict[str, Any]:
+    """The json schema of ``cls``'s messages (``asdict`` and a Foxglove ``timestamp``),
+    generated from its fields: their types, and the ``StrEnum`` that a field's
+    ``metadata["enum"]`` names for its allowed values. Fields without a default are required.
+    """
+    hints = typing.get_type_hints(cls)
+    props: dict[str, Any] = {"timestamp": _TIME}
+    required = ["timestamp"]
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        parts = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
+        names = [_JSON_TYPES[typing.get_origin(t) or t] for t in parts]
+        prop: dict[str, Any] = {"type": names[0] if len(names) == 1 else names}
+        enum = f.metadata.get("enum")
+        if enum is not None:
+            prop["enum"] = [m.value for m in enum] + ([None] if "null" in names else [])
+        props[f.name] = prop
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            required.append(f.name)
+    return {"title": title, "description": description, "type": "object",
+            "properties": props, "required": required}
+
+
+EVENT_SCHEMA = dataclass_schema(Event, "wbv.Event",
+                                "A session event; times are session-clock integer ns.")
+HEALTH_SCHEMA = dataclass_schema(
+    Health, "wbv.Health",
+    "Sensor health over the last ~1 s; counters are totals since start.")
 
 PREVIEW_SCHEMA: dict[str, Any] = {
     "title": "wbv.PreviewSample",
