@@ -1,4 +1,5 @@
-"""The one error path of every command (``daq`` and ``analyze``), and their outputs.
+"""The one error path of every command (``daq`` and ``analyze``), and their outputs; both CLIs
+import it without loading each other's commands (standard library and typer only).
 
 - Bad input: one line ``error: ...`` on stderr, no traceback, exit code 2 (:func:`fail`).
 - A command that ran but could not finish (a full disk, a file it cannot write): one line,

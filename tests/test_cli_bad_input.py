@@ -1,7 +1,7 @@
 """Every command x bad input: one line on stderr, exit 2, no traceback (issue 14 section 4).
 
 The commands run in-process through the console scripts' own entry point
-(``daq.cli.errors.main``), so what is checked is what an operator sees.
+(``daq.cli_errors.main``), so what is checked is what an operator sees.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 
 from analysis.cli import app as analyze_app
 from daq.cli import app as daq_app
-from daq.cli.errors import main
+from daq.cli_errors import main
 from tests.daq.damage import study_items, write_study
 
 RIGS = {

@@ -24,7 +24,7 @@ import pytest
 
 from analysis.cli import app as analyze_app
 from daq.cli import app as daq_app
-from daq.cli.errors import main
+from daq.cli_errors import main
 from daq.session import open_session
 from tests.daq.damage import study_items, write_study
 from tests.protocols.test_run_sim import SHORT

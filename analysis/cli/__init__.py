@@ -12,7 +12,7 @@ import sys
 import typer
 
 from analysis.cli import model, session
-from daq.cli import errors
+from daq import cli_errors
 
 app = typer.Typer(
     name="analyze",
@@ -35,4 +35,4 @@ def main() -> None:
     argv = sys.argv[1:]
     if argv and argv[0] not in _COMMANDS and not argv[0].startswith("-"):
         argv = ["session", *argv]
-    errors.main(app, args=argv, prog_name="analyze")
+    cli_errors.main(app, args=argv, prog_name="analyze")

@@ -21,7 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 from analysis import model as m
-from daq.cli.errors import check_out_dir, fail, os_error_text, staged_dir
+from daq.cli_errors import check_out_dir, fail, os_error_text, staged_dir
 
 _SET = Annotated[
     list[str] | None,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import typer
 
-from daq.cli.errors import (
+from daq.cli_errors import (
     check_new_file,
     check_out_dir,
     fail,

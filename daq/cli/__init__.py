@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import typer
 
-from daq.cli import decode, devices, errors, live, run, session, simdevice
+from daq import cli_errors
+from daq.cli import decode, devices, live, run, session, simdevice
 
 app = typer.Typer(
     name="daq",
@@ -24,4 +25,4 @@ for _module in (devices, simdevice, decode, session, run, live):
 
 def main() -> None:
     """The ``daq`` command (console script): the app behind the one error path."""
-    errors.main(app, prog_name="daq")
+    cli_errors.main(app, prog_name="daq")

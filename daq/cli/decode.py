@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from daq.cli.errors import check_new_file, fail, os_error_text, staged_file
+from daq.cli_errors import check_new_file, fail, os_error_text, staged_file
 from daq.wit.decoder import Decoder
 from daq.wit.frames import Frames
 from daq.wit.units import GYRO_FULL_SCALE_DPS_DEFAULT

@@ -10,7 +10,6 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from daq.cli.errors import fail
 from daq.cli.live import (
     LiveConnect,
     LiveFlag,
@@ -20,6 +19,7 @@ from daq.cli.live import (
     LiveWeb,
     open_dashboard,
 )
+from daq.cli_errors import fail
 from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.rig import RigError
 from daq.sensor import Sensor

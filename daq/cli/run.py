@@ -21,7 +21,6 @@ from typing import Annotated, Any
 
 import typer
 
-from daq.cli.errors import check_new_file, fail
 from daq.cli.live import (
     LiveConnect,
     LiveFlag,
@@ -33,6 +32,7 @@ from daq.cli.live import (
     planned_trials,
 )
 from daq.cli.stop_signals import StopSignals
+from daq.cli_errors import check_new_file, fail
 from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.stream import Bus, Event, StreamItem
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from daq.cli.errors import check_new_file, fail
+from daq.cli_errors import check_new_file, fail
 
 if TYPE_CHECKING:
     from daq.session import Session

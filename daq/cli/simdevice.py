@@ -9,7 +9,7 @@ from typing import Any
 
 import typer
 
-from daq.cli.errors import fail
+from daq.cli_errors import fail
 from daq.clock import SystemClock
 from daq.sim import SimDevice, SimWorld
 from daq.sim.pty import PtyDevice
