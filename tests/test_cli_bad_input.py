@@ -1,7 +1,7 @@
 """Every command x bad input: one line on stderr, exit 2, no traceback (issue 14 section 4).
 
 The commands run in-process through the console scripts' own entry point
-(``daq.cli.errors.main``), so what is checked is what an operator sees.
+(``daq.cli_errors.main``), so what is checked is what an operator sees.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 
 from analysis.cli import app as analyze_app
 from daq.cli import app as daq_app
-from daq.cli.errors import main
+from daq.cli_errors import main
 from tests.daq.damage import study_items, write_study
 
 RIGS = {
@@ -112,6 +112,8 @@ BAD = [
     ("daq", ["run", "{protocol}", "--rig", "sim", "--subject", "Jane Doe"], "pseudonymous"),
     ("daq", ["run", "{protocol}", "--rig", "sim:abc", "--subject", "S01", "--fast"],
      "integer SEED"),
+    ("daq", ["run", "{protocol}", "--rig", "sim:-3", "--subject", "S01", "--fast"],
+     "integer SEED >= 0"),
     ("daq", ["run", "{protocol}", "--rig", "{bad-baud}", "--subject", "S01"], "baud"),
     ("daq", ["run", "{protocol}", "--rig", "{missing-placement}", "--subject", "S01",
              "--dry-run"], "missing"),

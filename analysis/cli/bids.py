@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from daq.cli.errors import fail, os_error_text
+from daq.cli_errors import fail, os_error_text
 
 
 def _target(out: Path, force: bool) -> None:

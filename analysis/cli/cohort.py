@@ -14,7 +14,7 @@ from typing import Any
 
 import typer
 
-from daq.cli.errors import check_out_dir, fail, os_error_text, relocate
+from daq.cli_errors import check_out_dir, fail, os_error_text, relocate
 
 JOBS_HELP = "Worker processes on this machine [all cores]; 1: analyse in this process."
 SCHEDULER_HELP = ("Run the per-session tasks on a Dask cluster (tcp://HOST:8786) instead: the "
