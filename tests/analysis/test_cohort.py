@@ -246,3 +246,22 @@ def test_cohort_modules_import_no_heavy_library() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_demo_cohort_same_statistics_serial_local_and_dask(tmp_path: Path) -> None:
+    """Three subjects of the demo protocol, recorded through the executor as the demo does."""
+    distributed = pytest.importorskip("distributed")
+    from analysis.demo import record_cohort
+
+    with executor(jobs=2) as ex:
+        paths = [str(p) for p in record_cohort(ex, [1, 2, 3], tmp_path)]
+        local = analyze_sessions(paths, ex, SessionCache(None)).analyses
+    serial = analyze_group(paths)
+    _assert_same_statistics(analyze_group(local), serial)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                  memory_limit="2GiB", silence_logs=logging.ERROR) as cluster, \
+            executor(scheduler=cluster.scheduler_address) as ex:
+        remote = analyze_sessions(paths, ex, SessionCache(None)).analyses
+    _assert_same_statistics(analyze_group(remote), serial)
