@@ -38,8 +38,9 @@ def run_demo(out: Path, subjects: int, *, echo: Callable[[str], None] = print,
              print_frame: Callable[[Any, str], None] | None = None,
              jobs: int = 2) -> dict[str, Path]:
     """Run the whole demo into ``out``; returns the report paths (per subject and group)."""
-    from analysis.group import analyze_group, write_group_report
-    from analysis.session_report import write_session_report
+    from analysis.report.group import write_group_report
+    from analysis.report.session import write_session_report
+    from analysis.statistics import analyze_group
     from analysis.trials import analyze_session
 
     t0 = time.monotonic()

@@ -106,7 +106,7 @@ def _default_model(an: Any, curves: pd.DataFrame) -> dict[str, tuple[Any, Any]]:
     if curves.empty or not callable(getattr(an, "postures", None)):
         return {}
     try:
-        from analysis.session_report import model_curves
+        from analysis.model_curves import model_curves
 
         f = curves["frequency_hz"].astype(float)
         mc = model_curves(an, float(f.min()) * 0.8, float(f.max()) * 1.2)

@@ -73,7 +73,7 @@ def print_frame(df: pd.DataFrame, title: str) -> None:
 def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bool,
                 full_rate: bool = False) -> None:
     """Analyse one session and write its report (the body of ``analyze session``)."""
-    from analysis.session_report import write_session_report
+    from analysis.report.session import write_session_report
     from analysis.trials import AnalysisError, analyze_session
 
     out_dir = out or Path("out") / path.stem
@@ -149,7 +149,8 @@ def register(app: typer.Typer) -> None:
         fit: bool = typer.Option(True, "--fit/--no-fit", help="Fit the model to the cohort."),
     ) -> None:
         """Cohort statistics over sessions: paired tests vs a0, correlations, model comparison."""
-        from analysis.group import GroupError, analyze_group, write_group_report
+        from analysis.report.group import write_group_report
+        from analysis.statistics import GroupError, analyze_group
 
         seen: dict[Path, Path] = {}
         for p in paths:

@@ -429,7 +429,7 @@ def _kept_vdv(session: Any) -> float:
     subject received counts, whether the trial was kept or not."""
     if session is None:
         return 0.0
-    from analysis.trials import guard_readings
+    from analysis.exposure import guard_readings
 
     guard, carried = guard_readings(session.events, session.metadata)
     return max(guard, carried) if math.isfinite(guard) else carried

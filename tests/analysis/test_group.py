@@ -12,7 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from analysis.cli import app
-from analysis.group import GroupError, analyze_group, holm, write_group_report
+from analysis.report.group import write_group_report
+from analysis.statistics import GroupError, analyze_group, holm
 from tests.analysis.synth import write_session
 
 FREQS = (2.0, 3.0, 4.0)
@@ -137,11 +138,11 @@ def test_interior_peaks_are_not_called_band_edges(tmp_path: Path) -> None:
 
 
 def test_fit_table_says_which_parameters_the_data_determine() -> None:
-    from analysis.group import _fit_table
+    from analysis.report.group import fit_table
     # relative SE ≤ 20 % and no |correlation| with another parameter beyond 0.95
     corr = [[1.0, 0.5, 0.2, 0.1], [0.5, 1.0, 0.1, -0.3], [0.2, 0.1, 1.0, -0.97],
             [0.1, -0.3, -0.97, 1.0]]
-    t = _fit_table({"names": ["k40", "c24", "k24", "c40"],
+    t = fit_table({"names": ["k40", "c24", "k24", "c40"],
                     "values": [51780.0, 261.1, 202300.0, 2627.0],
                     "stderr": [1300.0, 6000.0, 20000.0, 790.0], "correlation": corr})
     assert list(t["determined by the data"]) == ["yes", "no", "no", "no"]  # SE, corr, 30 %
@@ -154,7 +155,7 @@ def test_fit_table_says_which_parameters_the_data_determine() -> None:
 def test_what_the_statistics_can_show_is_stated(cohort: list[Path], tmp_path: Path) -> None:
     """The exact Wilcoxon floor (2/2ⁿ, × m under Holm) in the tables and a sentence when it is
     above α; which peak each table shows; the sign of the effect sizes; the dose per subject."""
-    from analysis.group import min_attainable_p
+    from analysis.statistics import min_attainable_p
 
     assert min_attainable_p(8) == pytest.approx(0.0078125)
     assert min_attainable_p(8, 9) == pytest.approx(0.0703125)  # every value of the demo

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.session_report import write_session_report
+from analysis.report.session import write_session_report
 from analysis.trials import AnalysisError, analyze_session
 from tests.analysis.synth import write_session
 
@@ -186,7 +186,7 @@ def test_seat_dose_over_the_whole_record_and_its_split() -> None:
     the samples (a restarted sensor), which restarts the weighting."""
     from types import SimpleNamespace
 
-    from analysis.trials import seat_exposure
+    from analysis.exposure import seat_exposure
     from daq.dsp.iso2631 import weighting_response
 
     fs, f, amp = 400.0, 2.5, 3.0  # m/s²

@@ -1,405 +1,40 @@
-"""Outputs of one session's analysis: CSV tables, summary.json, figures and a self-contained HTML.
-
-Figures are drawn with matplotlib's Agg backend and embedded into the HTML as base64 PNGs, so
-the report is one file a researcher can send to a colleague.
+"""The report of one session: CSV tables, summary.json, figures and a self-contained HTML
+page a researcher can send to a colleague.
 """
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from analysis.trials import LOCATIONS, SessionAnalysis
+from analysis.model_curves import ModelCurves, model_curves
+from analysis.report.format import (
+    EST_LABEL,
+    FLAG_TEXT,
+    fixed,
+    is_true,
+    jsonable,
+    posture_label,
+    sig,
+)
+from analysis.report.html import Figures, details, html_page, table_html
+from analysis.report.session_figures import (
+    curve_of,
+    fig_bias,
+    fig_exposure,
+    fig_locations,
+    fig_model,
+    fig_postures,
+)
+from analysis.trials import SessionAnalysis, exposure_frame
 from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
-
-#: One colour per posture, the same in every figure of the session and group reports.
-POSTURE_COLORS = {"a0": "black", "a1": "tab:red", "a2": "tab:blue", "a3": "tab:green",
-                  "a4": "tab:purple", "a5": "tab:orange", "a6": "tab:brown", "a7": "tab:gray"}
-#: Line style and marker per head location (the colour is the posture's).
-LOC_STYLE = {"forehead": ("--", "^"), "backhead": (":", "s"), "head": ("-", "o")}
-LOC_LABEL = {"forehead": "forehead", "backhead": "back of head",
-             "head": "head (mean of the two STHTs)"}
-EST_LABEL = {"peak_ratio": "study (ratio of maxima)", "lockin": "lock-in", "h1": "H1"}
-EST_COLORS = {"peak_ratio": "tab:orange", "lockin": "black", "h1": "tab:cyan"}
-YLABEL = "STHT |head/seat| (-)"
-XLABEL = "Frequency (Hz)"
-
-FLAG_TEXT = {
-    "frequency_off": "the drive frequency measured on the plate differs from the scheduled "
-                     "one by more than 0.05 Hz or 2 %",
-    "low_coherence": "coherence of the forehead or the back of the head with the seat at the "
-                     "drive frequency below 0.9 (H1 estimate unreliable: noise or non-linear "
-                     "response)",
-    "saturation": "a sample reached the ±16 g full scale (trial excluded)",
-    "drops": "gaps in a sensor's samples inside the steady window",
-    "movement_artefact": "a burst in a head sensor's signal not explained by the drive and "
-                         "its harmonics (the subject moved; the study's ratio of maxima is "
-                         "most affected)",
-    "seat_not_following": "seat and plate differ by more than 10 % in amplitude or 0.2 rad "
-                          "in phase at the drive (the seat is meant to be rigid)",
-    "missing_sensor": "a required sensor delivered no data in the window (trial excluded)",
-    "too_short": "fewer than 3 whole drive cycles in the steady window (trial excluded)",
-}
-
-plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 150, "font.size": 9,
-                     "axes.grid": True, "grid.alpha": 0.3, "axes.spines.top": False,
-                     "axes.spines.right": False, "legend.frameon": False})
-
-
-def posture_label(post: str) -> str:
-    """``"a1 head"``: the posture's name with its description from the model."""
-    from analysis.model import POSTURES
-
-    p = POSTURES.get(post)
-    return f"{post} {p.label}" if p is not None else post
-
-
-def _number(v: Any) -> float | str:
-    """``v`` as a finite float, or the text a table shows instead (``–`` for missing values)."""
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    return x if math.isfinite(x) else "–"
-
-
-def sig(v: Any, digits: int = 4) -> str:
-    """``v`` to ``digits`` significant figures (``–`` for missing values)."""
-    x = _number(v)
-    if isinstance(x, str):
-        return x
-    if x == 0:
-        return "0"
-    out = f"{x:#.{digits}g}"  # '#' keeps trailing zeros: a column reads 1.200, 1.369
-    if "e" in out and abs(x) >= 1:  # 51780, not 5.178e+04
-        return f"{round(x, digits - 1 - math.floor(math.log10(abs(x)))):.0f}"
-    if "e" in out:
-        return f"{x:.{digits - 1}e}"
-    return out.rstrip(".")
-
-
-def fixed(v: Any, decimals: int = 1) -> str:
-    """``v`` with ``decimals`` decimals (``–`` for missing values)."""
-    x = _number(v)
-    if isinstance(x, str):
-        return x
-    out = f"{x:.{decimals}f}"
-    return out[1:] if out.startswith("-") and float(out) == 0 else out  # no "-0.0"
-
-
-def p_eq(p: Any) -> str:
-    """``"= 0.0312"`` or ``"< 0.001"``, to follow a P in running text."""
-    s = pval(p)
-    return s if s.startswith("<") else f"= {s}"
-
-
-def pval(p: Any) -> str:
-    """A P value as a paper prints it: 3 significant figures, ``< 0.001`` below."""
-    try:
-        x = float(p)
-    except (TypeError, ValueError):
-        return "–"
-    if not math.isfinite(x):
-        return "–"
-    return "< 0.001" if x < 0.001 else f"{x:.3g}"
-
-
-@dataclass
-class ModelCurves:
-    """Model |STHT| curves (nominal, and the simulated subject's true parameters if known)."""
-
-    freqs_hz: np.ndarray
-    curves: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  #: label→posture→|H|
-
-    def at(self, label: str, posture: str, f_hz: np.ndarray) -> np.ndarray:
-        """The curve ``label`` of ``posture`` interpolated at ``f_hz``."""
-        out: np.ndarray = np.interp(f_hz, self.freqs_hz, self.curves[label][posture])
-        return out
-
-
-def subject_params(metadata: dict[str, dict[str, str]]) -> Any:
-    """The true model parameters of a simulated subject from the ``simulation`` record, or None."""
-    from analysis.model.params import PARAM_NAMES, nominal_parameters
-
-    sim = metadata.get("simulation", {})
-    vals = {}
-    for k, v in sim.items():
-        name = k.split(".")[-1]
-        if name in PARAM_NAMES:
-            try:
-                vals[name] = float(v)
-            except ValueError:
-                continue
-    return nominal_parameters().replace(**vals) if vals else None
-
-
-def model_curves(an: SessionAnalysis, f_lo: float, f_hi: float) -> ModelCurves:
-    """Model curves over ``f_lo..f_hi`` Hz for the session's postures."""
-    from analysis.model.params import nominal_parameters
-    from analysis.model.response import stht
-
-    f = np.linspace(f_lo, f_hi, 401)
-    mc = ModelCurves(f)
-    sets = {"model (nominal)": nominal_parameters()}
-    truth = subject_params(an.metadata)
-    if truth is not None:
-        sets["model (subject, true)"] = truth
-    for label, p in sets.items():
-        mc.curves[label] = {post: np.abs(stht(p, post, f)) for post in an.postures()}
-    return mc
-
-
-@dataclass(frozen=True)
-class Rendered:
-    """A figure as PNG (embedded in the report) and as PDF (vector, for a paper)."""
-
-    png: bytes
-    pdf: bytes
-
-    def write(self, out: Path, stem: str) -> list[Path]:
-        """``stem.png`` and ``stem.pdf`` in ``out``; returns their paths."""
-        paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
-        paths[0].write_bytes(self.png)
-        paths[1].write_bytes(self.pdf)
-        return paths
-
-
-def _render(fig: Any) -> Rendered:
-    out = {}
-    for fmt in ("png", "pdf"):
-        buf = io.BytesIO()
-        fig.savefig(buf, format=fmt, bbox_inches="tight")
-        out[fmt] = buf.getvalue()
-    plt.close(fig)
-    return Rendered(**out)
-
-
-def _grid(n: int) -> tuple[Any, list[Any]]:
-    cols = min(n, 2)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.7 * rows), sharex=True,
-                             sharey=True, squeeze=False)
-    for ax in axes.flat[n:]:
-        ax.set_visible(False)
-    return fig, list(axes.flat)
-
-
-def _curve(df: pd.DataFrame, post: str, est: str, loc: str) -> pd.DataFrame:
-    sel = df[(df.posture == post) & (df.estimator == est) & (df.location == loc)]
-    return sel.sort_values("frequency_hz")
-
-
-def _suptitle(fig: Any, text: str) -> None:
-    fig.suptitle(text, fontsize=10, fontweight="bold")
-
-
-def _band(ax: Any) -> None:
-    ax.set_xlabel(XLABEL)
-    ax.set_ylabel(YLABEL)
-
-
-def fig_locations(an: SessionAnalysis, curves: pd.DataFrame) -> Rendered:
-    """Forehead, back of head and head (lock-in, mean ± SD of repeats) per posture."""
-    posts = an.postures()
-    fig, axes = _grid(len(posts))
-    for ax, post in zip(axes, posts, strict=False):
-        color = POSTURE_COLORS.get(post, "tab:gray")
-        for loc in LOCATIONS:
-            c = _curve(curves, post, "lockin", loc)
-            ls, marker = LOC_STYLE[loc]
-            ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, color=color, ls=ls,
-                        marker=marker, ms=3.5, lw=1.2, capsize=2,
-                        label=f"{LOC_LABEL[loc]}, lock-in")
-        c = _curve(curves, post, "peak_ratio", "head")
-        ax.plot(c.frequency_hz, c.stht_mean, color="0.55", ls="-.", lw=1,
-                label=f"{LOC_LABEL['head']}, study ratio of maxima")
-        ax.set_title(posture_label(post), color=color)
-        _band(ax)
-        ax.label_outer()
-    axes[0].legend(fontsize=6.5, loc="best")
-    _suptitle(fig, f"Subject {an.subject}: seat-to-head transmissibility at forehead, "
-                   "back of head and their mean")
-    fig.tight_layout()
-    return _render(fig)
-
-
-def fig_postures(an: SessionAnalysis, curves: pd.DataFrame) -> Rendered:
-    """Mean head curves of all postures, lock-in and the study's ratio of maxima side by side."""
-    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.4), sharey=True)
-    for ax, est in zip(axes, ("lockin", "peak_ratio"), strict=True):
-        posts = an.postures()
-        for k, post in enumerate(posts):
-            c = _curve(curves, post, est, "head")
-            # a small horizontal dodge keeps the error bars of the postures apart
-            dx = 0.04 * (k - (len(posts) - 1) / 2)
-            ax.errorbar(c.frequency_hz + dx, c.stht_mean, c.stht_sd, marker="o", ms=3, capsize=2,
-                        color=POSTURE_COLORS.get(post), label=posture_label(post))
-        ax.set_title(f"estimator: {EST_LABEL[est]}")
-        _band(ax)
-    axes[1].set_ylabel("")
-    axes[0].legend(fontsize=7)
-    _suptitle(fig, f"Subject {an.subject}: head STHT (mean of forehead and back of head "
-                   "STHT) per posture")
-    fig.tight_layout()
-    return _render(fig)
-
-
-def fig_model(an: SessionAnalysis, curves: pd.DataFrame, mc: ModelCurves) -> Rendered:
-    """Measured head STHT (lock-in and study) beside the model's curves, per posture."""
-    posts = an.postures()
-    fig, axes = _grid(len(posts))
-    for ax, post in zip(axes, posts, strict=False):
-        color = POSTURE_COLORS.get(post, "tab:gray")
-        for label, per in mc.curves.items():
-            true = "true" in label
-            ax.plot(mc.freqs_hz, per[post], color=color if true else "0.6",
-                    ls=":" if true else "-", lw=1.4, label=label)
-        c = _curve(curves, post, "lockin", "head")
-        ax.errorbar(c.frequency_hz, c.stht_mean, c.stht_sd, color=color, marker="o", ms=3.5,
-                    ls="none", capsize=2, label="measured, lock-in")
-        c = _curve(curves, post, "peak_ratio", "head")
-        ax.plot(c.frequency_hz, c.stht_mean, color=color, marker="x", ms=4, ls="none",
-                label="measured, study ratio of maxima")
-        ax.set_title(posture_label(post), color=color)
-        _band(ax)
-        ax.label_outer()
-    axes[0].legend(fontsize=6.5, loc="lower right")
-    _suptitle(fig, f"Subject {an.subject}: measured head STHT vs the 4-DOF model")
-    fig.tight_layout()
-    return _render(fig)
-
-
-def fig_bias(bias: pd.DataFrame) -> Rendered:
-    """The study's ratio-of-maxima bias relative to lock-in, per frequency and location."""
-    fig, ax = plt.subplots(figsize=(5.2, 3.1))
-    shades = {"forehead": "0.55", "backhead": "0.3", "head": "black"}
-    for loc in LOCATIONS:
-        b = bias[bias.location == loc].sort_values("frequency_hz")
-        ls, marker = LOC_STYLE[loc]
-        ax.errorbar(b.frequency_hz, 100 * b.bias_mean, 100 * b.bias_sd.fillna(0),
-                    color=shades[loc], ls=ls, marker=marker, ms=3.5, capsize=2,
-                    label=LOC_LABEL[loc])
-    ax.axhline(0, color="0.4", lw=0.8)
-    ax.set_xlabel(XLABEL)
-    ax.set_ylabel("ratio of maxima / lock-in − 1 (%)")
-    ax.set_title("Bias of the study's STHT estimator (ratio of maxima) vs lock-in",
-                 fontsize=9.5, fontweight="bold")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _render(fig)
-
-
-def exposure_frame(an: SessionAnalysis) -> pd.DataFrame:
-    """One row per trial attempt, in recording order: its status, the seat's VDV from prompt to
-    trial end and over its hold (m/s^1.75, from the whole seat record), and for analysed trials
-    the steady window's Wk r.m.s. (m/s²), VDV and crest factor (its steady state)."""
-    ex = an.exposure
-    steady = {r.trial_id: r for r in an.usable()}
-    rows = []
-    for a in ex.attempts if ex is not None else ():
-        r = steady.get(a.trial_id) if a.status == "completed" else None
-        rows.append({"trial_id": a.trial_id, "attempt": a.attempt, "posture": a.posture,
-                     "frequency_hz": a.frequency_hz, "status": a.status,
-                     "start_s": a.start_s, "hold_start_s": a.hold_start_s,
-                     "hold_end_s": a.hold_end_s, "vdv_attempt": a.vdv_attempt,
-                     "vdv_hold": a.vdv_hold,
-                     "seat_aw_rms_m_s2": r.seat_aw_rms_m_s2 if r else float("nan"),
-                     "seat_vdv": r.seat_vdv if r else float("nan"),
-                     "seat_crest": r.seat_crest if r else float("nan")})
-    return pd.DataFrame(rows, columns=["trial_id", "attempt", "posture", "frequency_hz",
-                                       "status", "start_s", "hold_start_s", "hold_end_s",
-                                       "vdv_attempt", "vdv_hold", "seat_aw_rms_m_s2",
-                                       "seat_vdv", "seat_crest"])
-
-
-def _limit_lines(ax: Any, ymax: float) -> None:
-    for val, name, c in ((VDV_ACTION, "EU action value", "tab:orange"),
-                         (VDV_LIMIT, "EU limit value", "tab:red")):
-        if val < 2.5 * ymax:
-            ax.axhline(val, color=c, ls="--", lw=1, label=f"{name} {val} m/s$^{{1.75}}$")
-
-
-def fig_exposure(an: SessionAnalysis, exp: pd.DataFrame) -> Rendered:
-    """The seat's cumulative VDV over the session (whole record, and the live guard's readings)
-    with the holds shaded, and each attempt's VDV, against the EU values."""
-    ex = an.exposure
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.6, 5.4),
-                                      gridspec_kw={"height_ratios": [1.2, 1.0]})
-    if ex is not None and ex.curve_t_s.size:
-        minutes = ex.curve_t_s / 60.0
-        top.plot(minutes, ex.curve_vdv, color="black", lw=1.5,
-                 label="whole seat record (analysis)")
-        if ex.guard_t_s.size:
-            top.plot(ex.guard_t_s / 60.0, ex.guard_vdv, color="tab:cyan", lw=1, ls=":",
-                     label="live guard's readings" + (" (with the dose carried over)"
-                                                     if ex.carried > 0 else ""))
-        ymax = max(float(np.nanmax(ex.curve_vdv)), 1.0)
-        # one collection per kind of hold (a 3 h session has over a hundred)
-        spans: dict[str, list[tuple[float, float]]] = {}
-        for a in ex.attempts:
-            if math.isfinite(a.hold_start_s):
-                key = a.posture if a.status == "completed" else ""
-                spans.setdefault(key, []).append(
-                    (a.hold_start_s / 60.0, (a.hold_end_s - a.hold_start_s) / 60.0))
-        for key, bars in spans.items():
-            if key:
-                top.broken_barh(bars, (0, 3 * ymax), lw=0, alpha=0.18,
-                                color=POSTURE_COLORS.get(key, "tab:gray"))
-            else:
-                top.broken_barh(bars, (0, 3 * ymax), lw=0, facecolor="none", hatch="////",
-                                edgecolor="0.35", label="hold not completed")
-        _limit_lines(top, ymax)
-        top.set_ylim(0, 1.08 * max([ymax, *(v for v in (VDV_ACTION, VDV_LIMIT)
-                                            if v < 2.5 * ymax)]))
-        top.set_xlim(0, float(minutes[-1]))
-    top.set_xlabel("Session time (min, from the seat record's first sample)")
-    top.set_ylabel("Cumulative VDV (m/s$^{1.75}$)")
-    top.set_title(f"Subject {an.subject}: vibration dose at the seat (ISO 2631-1 Wk), "
-                  "shaded: holds", fontsize=9.5, fontweight="bold")
-    top.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    x = np.arange(1, len(exp) + 1)
-    colors = [POSTURE_COLORS.get(p, "tab:gray") for p in exp.posture]
-    done = (exp.status == "completed").to_numpy()
-    bottom.bar(x, exp.vdv_attempt, color=colors, alpha=0.3, width=0.85,
-               label="light: prompt to end (lock, settle, hold)")
-    bottom.bar(x, exp.vdv_hold.fillna(0.0), color=colors, alpha=0.85, width=0.55,
-               hatch=[None if d else "///" for d in done], label="dark: hold")
-    for post in an.postures():
-        bottom.bar([0], [0], color=POSTURE_COLORS.get(post), label=posture_label(post))
-    if (~done).any():
-        bottom.bar([0], [0], color="white", edgecolor="0.3", hatch="///",
-                   label="not completed")
-    bottom.set_xlim(0.3, len(exp) + 0.7)
-    bottom.set_xlabel("Trial attempt (recording order)")
-    bottom.set_ylabel("VDV (m/s$^{1.75}$)")
-    bottom.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    return _render(fig)
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
@@ -416,8 +51,8 @@ def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
     fb = []
     for post in an.postures():
         for est in ("peak_ratio", "lockin", "h1"):
-            fo = _curve(curves, post, est, "forehead").set_index("frequency_hz").stht_mean
-            ba = _curve(curves, post, est, "backhead").set_index("frequency_hz").stht_mean
+            fo = curve_of(curves, post, est, "forehead").set_index("frequency_hz").stht_mean
+            ba = curve_of(curves, post, est, "backhead").set_index("frequency_hz").stht_mean
             d = (fo - ba).dropna()
             if len(d):
                 fb.append({"posture": post, "estimator": est, "mean_difference": float(d.mean()),
@@ -431,7 +66,7 @@ def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
                                "resonance_hz": float(mc.freqs_hz[i])})
     vdvs = [r.seat_vdv for r in an.usable() if math.isfinite(r.seat_vdv)]
     total = vdv_total(vdvs) if vdvs else float("nan")
-    out: dict[str, Any] = _jsonable({
+    out: dict[str, Any] = jsonable({
         "sources": an.sources, "subject": an.subject, "protocol": an.protocol,
         "truncated": an.truncated, "warnings": an.warnings,
         "trials": {"total": len(tr), "by_status": status, "usable": len(an.usable()),
@@ -451,11 +86,6 @@ def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
     return out
 
 
-def _true(v: Any) -> bool:
-    """A flag column's value as a bool (missing is False)."""
-    return isinstance(v, bool | np.bool_) and bool(v)
-
-
 def summary_table(peaks: pd.DataFrame) -> pd.DataFrame:
     """The short printed table: head peak per posture by estimator, its frequency, reduction."""
     p = peaks[peaks.location == "head"].set_index(["posture", "estimator"])
@@ -463,7 +93,7 @@ def summary_table(peaks: pd.DataFrame) -> pd.DataFrame:
     for post in sorted(set(peaks.posture)):
         def get(est: str, col: str, post: str = post) -> Any:
             return p.loc[(post, est), col] if (post, est) in p.index else float("nan")
-        edge = _true(get("lockin", "at_band_edge"))
+        edge = is_true(get("lockin", "at_band_edge"))
         rows.append({"posture": post, "study": get("peak_ratio", "peak"),
                      "lock-in": get("lockin", "peak"), "H1": get("h1", "peak"),
                      "f_peak Hz": f"{float(get('lockin', 'resonance_hz')):.1f}"
@@ -473,68 +103,6 @@ def summary_table(peaks: pd.DataFrame) -> pd.DataFrame:
                      "red. lock-in %": get("lockin", "reduction_vs_a0_pct")
                      if post != "a0" else float("nan")})
     return pd.DataFrame(rows)
-
-
-def _cell(v: Any) -> str:
-    if isinstance(v, bool | np.bool_):
-        return "yes" if v else ""
-    if isinstance(v, float | np.floating):
-        return sig(v)
-    return html.escape(str(v))
-
-
-def _table_html(df: pd.DataFrame, fmt: str | None = None) -> str:
-    """An HTML table; floats to 4 significant figures unless ``fmt`` is given."""
-    if fmt is not None:
-        df = df.map(lambda v: fmt.format(v) if isinstance(v, float) and math.isfinite(v)
-                    else v)
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
-    body = "".join("<tr>" + "".join(f"<td>{_cell(v)}</td>" for v in row) + "</tr>"
-                   for row in df.itertuples(index=False))
-    return f"<table class='t'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
-
-CSS = """body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222;
-line-height:1.4}h1{font-size:1.5em}h2{font-size:1.15em;border-bottom:1px solid #ccc;
-margin-top:1.6em}table.t{border-collapse:collapse;font-size:.8em;margin:.5em 0}
-table.t td,table.t th{padding:2px 7px;border-bottom:1px solid #eee;text-align:right;
-vertical-align:top}table.t th{border-bottom:1px solid #999;background:#f6f6f6}
-table.t td:first-child,table.t th:first-child{text-align:left}
-figure{margin:1em 0}figcaption{font-size:.85em;color:#444;max-width:860px}
-img{max-width:100%}.warn{color:#a40;font-weight:bold}.note{color:#555;font-size:.88em}
-.summary{background:#f4f7fb;padding:.6em 1em;border-left:4px solid #48c}"""
-
-
-def html_page(title: str, sections: list[tuple[str, str]]) -> str:
-    """A self-contained HTML page from ``(heading, html body)`` sections."""
-    body = "".join(f"<h2>{html.escape(h)}</h2>\n{b}\n" for h, b in sections)
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-            f"</title><style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>\n{body}"
-            "</body></html>\n")
-
-
-def img(png: bytes, alt: str) -> str:
-    """An ``<img>`` with the PNG embedded as base64."""
-    return (f"<img alt='{html.escape(alt)}' "
-            f"src='data:image/png;base64,{base64.b64encode(png).decode()}'>")
-
-
-class Figures:
-    """Numbers the figures of a report and wraps each with its caption."""
-
-    def __init__(self) -> None:
-        self.n = 0
-
-    def __call__(self, figure: Rendered, caption: str) -> str:
-        """``<figure>`` with the embedded PNG and "Figure N. caption"."""
-        self.n += 1
-        return (f"<figure>{img(figure.png, caption)}<figcaption><b>Figure {self.n}.</b> {caption}"
-                "</figcaption></figure>")
-
-
-def details(summary: str, body: str) -> str:
-    """A collapsed block (long tables)."""
-    return f"<details><summary>{html.escape(summary)}</summary>{body}</details>"
 
 
 def repeat_note(curves: pd.DataFrame) -> str:
@@ -599,7 +167,7 @@ def _header(an: SessionAnalysis, n_usable: int) -> str:
                               "delivered rate (Hz)": sig(s["delivered_hz"]),
                               "samples": str(s["samples"]), "lost samples": str(s["lost_samples"]),
                               "lost (%)": fixed(s["lost_pct"], 2)} for s in an.sensors])
-        out += _table_html(sens)
+        out += table_html(sens)
     if an.truncated:
         out += ("<p class='warn'>Truncated recording: the session file ends abruptly (the "
                 "recording was interrupted). Only the trials complete in it are analysed.</p>")
@@ -659,7 +227,7 @@ def _peaks_table(peaks: pd.DataFrame, mc: ModelCurves, label: str) -> pd.DataFra
         def get(est: str, col: str, post: str = post) -> Any:
             return p.loc[(post, est), col] if (post, est) in p.index else float("nan")
         f = float(get("lockin", "resonance_hz"))
-        edge = _true(get("lockin", "at_band_edge"))
+        edge = is_true(get("lockin", "at_band_edge"))
         h = per.get(post)
         mp = float(np.max(h)) if h is not None else float("nan")
         mf = float(mc.freqs_hz[int(np.argmax(h))]) if h is not None else float("nan")
@@ -696,7 +264,7 @@ def _plain_summary(an: SessionAnalysis, peaks: pd.DataFrame) -> str:
              f"{sig(val('a0', 'lockin', 'peak'), 3)} (lock-in) at "
              f"{float(val('a0', 'lockin', 'resonance_hz')):.1f} Hz"
              + (" — at the edge of the tested band"
-                if _true(val("a0", "lockin", "at_band_edge")) else "") + "."]
+                if is_true(val("a0", "lockin", "at_band_edge")) else "") + "."]
     reds = []
     for post in an.postures():
         if post == "a0" or (post, "lockin") not in p.index:
@@ -734,11 +302,11 @@ def _trials_tables(an: SessionAnalysis, trials: pd.DataFrame) -> str:
     out = ""
     if len(bad):
         out += ("<p>Trials not analysed (skipped, aborted or invalid), with the reason given "
-                "at the time:</p>" + _table_html(bad[["trial", "posture", "frequency (Hz)",
+                "at the time:</p>" + table_html(bad[["trial", "posture", "frequency (Hz)",
                                                      "repeat", "status", "reason"]]))
     else:
         out += "<p>Every scheduled trial was completed.</p>"
-    out += details(f"All {len(t)} trials (click to open)", _table_html(t))
+    out += details(f"All {len(t)} trials (click to open)", table_html(t))
     return out
 
 
@@ -752,7 +320,7 @@ def _flags_html(an: SessionAnalysis) -> str:
     rows = [{"flag": f, "trials": str(len(ids)),
              "meaning": FLAG_TEXT.get(f, ""), "which": ", ".join(ids[:8])
              + (" …" if len(ids) > 8 else "")} for f, ids in sorted(counts.items())]
-    return (_table_html(pd.DataFrame(rows))
+    return (table_html(pd.DataFrame(rows))
             + "<p class='note'>Flags marked 'trial excluded' remove the trial from the curves; "
               "the others are reported and the trial is kept.</p>")
 
@@ -806,7 +374,7 @@ def _exposure_html(an: SessionAnalysis, exp: pd.DataFrame, summary: dict[str, An
         "steady window: Wk r.m.s. (m/s²)": [sig(v, 3) for v in exp.seat_aw_rms_m_s2],
         "steady window: VDV (m/s^1.75)": [sig(v, 3) for v in exp.seat_vdv],
         "steady window: crest factor": [sig(v, 3) for v in exp.seat_crest]})
-    return (text + figure + details("Per attempt (click to open)", _table_html(tab))
+    return (text + figure + details("Per attempt (click to open)", table_html(tab))
             + "<p class='note'>Steady-window figures are the window's steady state (weighted "
               "as whole periods of the measured drive, so no filter start-up enters them); the "
               "crest factor of a pure sine is √2, and noise and the seat's own vibration raise "
@@ -870,7 +438,7 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
         ("Session", _header(an, len(an.usable()))),
         ("Methods", _methods(an, curves)),
         ("Head STHT peaks per posture",
-         _table_html(_peaks_table(peaks, mc, ref_label))
+         table_html(_peaks_table(peaks, mc, ref_label))
          + "<p class='note'>Head = mean of the forehead's and the back of the head's STHT (the "
            "study's definition). Peak: the maximum of each posture's curve (repeats "
            "averaged) over the tested frequencies. Frequency of peak from "
@@ -897,9 +465,9 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
                 if "model (subject, true)" in mc.curves else "") + ". The model gives the "
              "head's centre of mass; the measured head is the study's, the mean of the two "
              "sensors' STHT, as the study compared them.")
-         + _table_html(mtab)),
+         + table_html(mtab)),
         ("Forehead vs back of head",
-         (_table_html(fb) if len(fb) else "<p>–</p>")
+         (table_html(fb) if len(fb) else "<p>–</p>")
          + "<p class='note'>STHT difference forehead − back of head over the tested "
            "frequencies (mean, and the largest with its frequency). The forehead reads higher "
            "because the head nods about the neck.</p>"),
@@ -911,7 +479,7 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
              "(low frequencies) noise inflates every maximum: the seat's pulls the ratio "
              "toward 1, a head sensor's pushes it up, the more the smaller its signal; "
              "movement spikes and harmonics push it up.")
-         + _table_html(bias_tab)),
+         + table_html(bias_tab)),
         ("Exposure (seat, ISO 2631-1 Wk)", _exposure_html(an, exp, summary, fig(
             figs["fig_exposure"],
             "Top: the seat's cumulative VDV (Σ aw<sup>4</sup> dt)<sup>1/4</sup> over the "
@@ -924,7 +492,7 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
         ("Trials", _trials_tables(an, trials)),
         ("Quality flags", _flags_html(an)),
         ("All peaks (every estimator and location)",
-         details("Table (click to open)", _table_html(peaks.assign(
+         details("Table (click to open)", table_html(peaks.assign(
              posture=[posture_label(p) for p in peaks.posture],
              estimator=[EST_LABEL.get(e, e) for e in peaks.estimator])))),
     ]
