@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml
 lint: install
 	$(BIN)/ruff check daq protocols analysis tests
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 # The default suite skips tests marked `slow`; CI (CI=true) and `make test-all` run them too.
 ifeq ($(CI),true)
@@ -38,4 +39,4 @@ bench: install
 	$(BIN)/pytest -q -s tests/benchmarks -o addopts="" -p no:cacheprovider
 
 clean:
-	rm -rf out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf out .pytest_cache .mypy_cache .ruff_cache .grimp_cache .import_linter_cache

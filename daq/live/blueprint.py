@@ -45,6 +45,13 @@ LOCATIONS: tuple[str, ...] = ("head", *HEAD_PLACEMENTS)
 Rgb = tuple[int, int, int]
 
 #: One colour per placement, everywhere (Okabe–Ito palette: tells apart with colour blindness).
+#: the plot box in scene units (the view's y axis points down; the transform flips it)
+BOX_W, BOX_H = 100.0, 50.0
+#: what the view shows, scene units: the box with room for the tick labels below and left,
+#: the title above and the legend on the right (panels are wider than tall at both sizes)
+PLOT_BOUNDS: dict[str, tuple[float, float]] = {"x_range": (-11.0, 133.0),
+                                               "y_range": (-7.0, 62.0)}
+
 COLORS: dict[str, Rgb] = {
     "head": (230, 159, 0),  # orange: the study's head STHT, the number that matters
     "forehead": (86, 180, 233),  # sky blue
@@ -186,7 +193,6 @@ def curve_view(plot: str, name: str) -> rrb.Spatial2DView:
     points and lines that follow the time cursor, which a bar chart or a time series cannot
     do over a frequency axis. The view's origin is the plot's parent, so that the plot's own
     transform (data units to the plot box) applies."""
-    from daq.live.curves import PLOT_BOUNDS
 
     parent = plot.rsplit("/", 1)[0] or "/"
     return rrb.Spatial2DView(origin=parent, contents=[f"{plot}/**"], name=name,

@@ -20,15 +20,9 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from daq.live.blueprint import COLORS, NAMES
+from daq.live.blueprint import BOX_H, BOX_W, COLORS, NAMES
 from daq.stream import HEAD_PLACEMENTS
 
-#: the plot box in scene units (the view's y axis points down; the transform flips it)
-BOX_W, BOX_H = 100.0, 50.0
-#: what the view shows, scene units: the box with room for the tick labels below and left,
-#: the title above and the legend on the right (panels are wider than tall at both sizes)
-PLOT_BOUNDS: dict[str, tuple[float, float]] = {"x_range": (-11.0, 133.0),
-                                               "y_range": (-7.0, 62.0)}
 #: marker and line sizes, UI points (negative radius = UI points in Rerun)
 _R_HEAD, _R_SENSOR, _R_LIVE, _R_LINE, _R_GRID = -6.0, -4.0, -9.0, -1.6, -0.5
 
