@@ -154,7 +154,7 @@ def seat_exposure(t_ns: NDArray[np.int64], ax: ArrayLike, ay: ArrayLike, az: Arr
             holds4 += hold4
             completed4 += hold4 if r.status == Outcome.COMPLETED else 0.0
         attempts.append(AttemptDose(
-            str(r.trial_id), int(getattr(r, "attempt", 1) or 1), str(r.posture or ""),
+            str(r.trial_id), int(r.attempt), str(r.posture or ""),
             float(r.frequency_hz or float("nan")), str(r.status), s_of(r.start_ns),
             s_of(r.hold_start_ns), s_of(r.hold_end_ns if r.hold_end_ns is not None
                                         else (r.end_ns if r.hold_start_ns is not None

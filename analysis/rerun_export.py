@@ -28,10 +28,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
+from analysis.trials import SessionAnalysis
 from daq.dsp.signals import G_M_S2
 from daq.live import blueprint as bp
 from daq.live.curves import CurvePlot
 from daq.live.dashboard import series_styles
+from daq.session import Session
 
 TIMELINE = "time"
 #: columns of one plotted group of a sensor, and their unit
@@ -82,28 +84,26 @@ class ExportResults:
     model: Mapping[str, tuple[Any, Any]] = field(default_factory=dict)
 
     @classmethod
-    def from_analysis(cls, an: Any, model: Mapping[str, tuple[Any, Any]] | None = None
-                      ) -> ExportResults:
-        """Adapt a session analysis (``.trials`` of per-trial results with ``.stht``, and
-        ``.curves()``) or pass an ``ExportResults`` through."""
+    def from_analysis(cls, an: SessionAnalysis | ExportResults,
+                      model: Mapping[str, tuple[Any, Any]] | None = None) -> ExportResults:
+        """Adapt a session analysis, or pass an ``ExportResults`` through."""
         if isinstance(an, ExportResults):
             return an if model is None else cls(an.trials, an.curves, model)
         trials = [
             TrialEstimate(
                 trial_id=str(r.trial_id), posture=str(r.posture),
                 frequency_hz=float(r.frequency_hz), repeat=int(r.repeat), status=str(r.status),
-                stht=dict(getattr(r, "stht", {}) or {}), flags=tuple(getattr(r, "flags", ()) or ()),
-                usable=getattr(r, "usable", None),
+                stht=dict(r.stht), flags=tuple(r.flags), usable=r.usable,
             )
-            for r in getattr(an, "trials", [])
+            for r in an.trials
         ]
-        curves = pd.DataFrame(an.curves() if callable(getattr(an, "curves", None)) else an.curves)
+        curves = pd.DataFrame(an.curves())
         return cls(trials, curves, dict(model) if model is not None else _default_model(an, curves))
 
 
-def _default_model(an: Any, curves: pd.DataFrame) -> dict[str, tuple[Any, Any]]:
+def _default_model(an: SessionAnalysis, curves: pd.DataFrame) -> dict[str, tuple[Any, Any]]:
     """The simulated subject's true model curves if known, else the nominal ones; {} if none."""
-    if curves.empty or not callable(getattr(an, "postures", None)):
+    if curves.empty:
         return {}
     try:
         from analysis.model_curves import model_curves
@@ -366,7 +366,8 @@ def export_blueprint(placements: Iterable[str] = (), postures: Iterable[str] = (
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"), collapse_panels=True)
 
 
-def export_session(session: Any, results: Any, path: str | Path, *,
+def export_session(session: Session, results: SessionAnalysis | ExportResults,
+                   path: str | Path, *,
                    model: Mapping[str, tuple[Any, Any]] | None = None,
                    full_rate: bool = False,
                    application_id: str = "wbv-session") -> ExportSummary:

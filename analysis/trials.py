@@ -29,7 +29,7 @@ from analysis.exposure import (
 )
 from daq.dsp import estimators, iso2631
 from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
-from daq.events import Outcome
+from daq.events import Outcome, TrialRecord
 from daq.stream import HEAD_PLACEMENTS
 
 #: Where STHT is reported: each head sensor, and ``head``, the mean of their two STHTs.
@@ -460,10 +460,10 @@ def sensor_table(session: Any, metadata: dict[str, dict[str, str]]) -> list[dict
     return rows
 
 
-def hold_settings(records: list[Any]) -> dict[str, Any]:
+def hold_settings(records: list[TrialRecord]) -> dict[str, Any]:
     """Hold, settle and amplitude settings recorded with the first completed trial."""
     for r in records:
-        extra = getattr(r, "extra", None) or {}
+        extra = r.extra
         if r.status == Outcome.COMPLETED and extra:
             return {k: extra[k] for k in ("hold_s", "settle_s", "amplitude_mm") if k in extra}
     return {}

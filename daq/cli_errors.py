@@ -56,12 +56,13 @@ def main(app: typer.Typer, args: list[str] | None = None, prog_name: str | None 
         typer.echo("error: interrupted", err=True)
         sys.exit(130)
     except typer.TyperException as exc:  # typer's usage errors
-        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        message = exc.format_message()
+        # a usage error's context (its command's path) is on a class typer does not export
         ctx = getattr(exc, "ctx", None)
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         if message.strip():  # empty: the help was shown (a command given no arguments)
             typer.echo(f"error: {' '.join(message.split())}{hint}", err=True)
-        sys.exit(getattr(exc, "exit_code", 2))
+        sys.exit(exc.exit_code)
     except OSError as exc:
         typer.echo(f"error: {os_error_text(exc)}", err=True)
         sys.exit(1)

@@ -83,6 +83,9 @@ class AutoOperator:
         if self._on_update is not None:
             self._on_update(status)
 
+    def close(self) -> None:
+        """Nothing to give back."""
+
     def commands(self) -> list[Command]:
         """The queued answers."""
         out, self._pending = self._pending, []

@@ -7,6 +7,7 @@ import math
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 import typer
@@ -20,6 +21,9 @@ from daq.cli_errors import (
     staged_dir,
     staged_file,
 )
+
+if TYPE_CHECKING:
+    from analysis.trials import SessionAnalysis
 
 
 @contextlib.contextmanager
@@ -101,7 +105,8 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     typer.echo(f"report: {rep.html}")
 
 
-def _rerun(path: Path, an: object, rerun: Path | None, view: bool, full_rate: bool) -> None:
+def _rerun(path: Path, an: SessionAnalysis, rerun: Path | None, view: bool,
+           full_rate: bool) -> None:
     try:
         from analysis import rerun_export
     except ImportError:

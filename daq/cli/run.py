@@ -357,7 +357,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             simulation=world.truth() if world is not None else None, subject=subject_info)
         carried = _kept_vdv(session)
         if session is not None:
-            md["session"]["resumed_from"] = str(session.path if hasattr(session, "path") else "")
+            md["session"]["resumed_from"] = str(session.path)
             md["session"]["kept_trials"] = str(len(done))
             # the subject's dose before this run: the resumed file keeps it even if this run
             # stops before its guard's first reading
@@ -398,9 +398,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             with stop:
                 result = runner.run()
         finally:
-            close = getattr(op, "close", None)
-            if callable(close):
-                close()
+            op.close()
         writer.close()
         end.complete, end.outcomes = True, result.outcomes
         end.reason = (ExitReason.DONE if result.state.value == "done"

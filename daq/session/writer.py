@@ -89,7 +89,7 @@ class SessionWriter:
         self._chunk_ns = round(chunk_seconds * 1e9)
         self._error: SessionWriteError | None = None
         self._closed = False
-        self._owns_file = not hasattr(path, "write")
+        self._owns_file = isinstance(path, str | os.PathLike)
         self._name = str(path) if self._owns_file else str(getattr(path, "name", "<stream>"))
         self._channels: dict[str, int] = {}
         self._schema_ids: dict[str, int] = {}
@@ -117,7 +117,8 @@ class SessionWriter:
                 raise SessionWriteError(
                     f"cannot create {self._name}: {exc.strerror or exc}") from exc
         else:
-            self._file = path  # type: ignore[assignment]
+            assert not isinstance(path, str | os.PathLike)
+            self._file = path
         try:
             self._out = McapOut(self._file)
             library = f"{schemas.LIBRARY_PREFIX}/{schemas.FORMAT_VERSION}"

@@ -72,6 +72,9 @@ class FakeRig:
         return [Health(p, now, self.rate_hz, 0.0 if p in self.down else self.rate_hz,
                        self.next_index[p], 0, 0, 0, p not in self.down) for p in PLACEMENTS]
 
+    def flush(self) -> list[StreamItem]:
+        return []
+
     def reconnect(self, placement: str) -> None:
         self.reconnects.append(placement)
         self.down.discard(placement)
