@@ -52,7 +52,7 @@ class ExposureLimits:
 
 
 @dataclass(frozen=True)
-class Protocol:
+class ProtocolDefinition:
     """A validated protocol definition (times in s, frequencies in Hz)."""
 
     name: str
@@ -174,7 +174,7 @@ def _unknown(src: str, table: dict[str, Any], allowed: set[str], prefix: str) ->
             raise _err(src, where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
-def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
+def parse_protocol(text: str, source: str = "<protocol>") -> ProtocolDefinition:
     """Parse and validate a protocol from TOML ``text``; raises ``ProtocolError``."""
     try:
         doc = tomllib.loads(text)
@@ -268,7 +268,7 @@ def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
         raise _err(source, "exposure.limit_vdv_m_s175",
                    f"must be >= the action value ({limit:g} < {action:g})")
 
-    return Protocol(
+    return ProtocolDefinition(
         name=name, description=description, frequencies_hz=tuple(fl),
         postures=tuple(postures), repeats=repeats, hold_s=hold_s, rest_s=rest_s,
         settle_s=settle_s, amplitude_mm=amplitude_mm, order=order, seed=seed,
@@ -277,7 +277,7 @@ def parse_protocol(text: str, source: str = "<protocol>") -> Protocol:
     )
 
 
-def load_protocol(name_or_path: str | Path) -> Protocol:
+def load_protocol(name_or_path: str | Path) -> ProtocolDefinition:
     """Load a shipped protocol (``paper``, ``demo``) or a TOML file; raises ``ProtocolError``."""
     s = str(name_or_path)
     if s in SHIPPED:
@@ -323,7 +323,7 @@ def balanced_latin_square(n: int) -> list[list[int]]:
     return rows
 
 
-def _posture_order(protocol: Protocol, subject: str) -> list[Posture]:
+def _posture_order(protocol: ProtocolDefinition, subject: str) -> list[Posture]:
     ps = list(protocol.postures)
     if protocol.order != "latin_square":
         return ps
@@ -332,7 +332,7 @@ def _posture_order(protocol: Protocol, subject: str) -> list[Posture]:
     return [ps[i] for i in row]
 
 
-def expand_plan(protocol: Protocol, subject: str) -> Plan:
+def expand_plan(protocol: ProtocolDefinition, subject: str) -> Plan:
     """The trials of ``subject`` in order.
 
     ``sequential``: posture by posture (as listed), within a posture repeat by repeat, each

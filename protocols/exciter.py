@@ -51,19 +51,21 @@ class ManualExciter:
         self.running = False
 
 
-class _WorldExciter(Protocol):
+class _Motor(Protocol):
+    """The simulated plate's motor (``daq.sim.Motor``), seen from here without importing it."""
+
     def set_frequency(self, hz: float) -> None: ...
     def start(self) -> None: ...
     def stop(self) -> None: ...
 
 
 class SimExciter:
-    """Adapter for the simulated world's exciter (``SimWorld.exciter``)."""
+    """Adapter for the simulated world's motor (``SimWorld.motor``)."""
 
     manual = False
 
-    def __init__(self, world_exciter: _WorldExciter) -> None:
-        self._ex = world_exciter
+    def __init__(self, motor: _Motor) -> None:
+        self._ex = motor
 
     def set_frequency(self, hz: float) -> None:
         """Set the simulated motor's frequency, Hz."""

@@ -29,8 +29,7 @@ from daq.clock import Clock
 from daq.dsp.signals import drive_frequency, vertical_acceleration
 from daq.events import EventKind, Outcome
 from daq.stream import Bus, Event, Health, SampleBatch, StreamItem
-from protocols.definition import Plan, Trial
-from protocols.definition import Protocol as ProtocolDef
+from protocols.definition import Plan, ProtocolDefinition, Trial
 from protocols.exciter import Exciter
 from protocols.exposure import ExposureGuard, ExposureReading
 from protocols.watchdog import Fault, Watchdog
@@ -119,12 +118,29 @@ class Operator(Protocol):
         """Commands given since the last call."""
         ...
 
+    def close(self) -> None:
+        """Give the terminal back (the run is over)."""
+        ...
+
 
 class RigLike(Protocol):
     """What the runner needs of ``daq.rig.Rig``."""
 
-    def poll(self) -> list[StreamItem]: ...
-    def health(self) -> Any: ...
+    def poll(self) -> list[StreamItem]:
+        """What every sensor delivered since the last call (never blocks)."""
+        ...
+
+    def flush(self) -> list[StreamItem]:
+        """Samples the sensors still hold back (at the end of the run)."""
+        ...
+
+    def health(self) -> list[Health]:
+        """Health of each sensor."""
+        ...
+
+    def reconnect(self, placement: str) -> None:
+        """Reopen the sensor at ``placement``; raises while it is gone."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -164,16 +180,6 @@ class RunResult:
         return [o.trial_id for o in self.outcomes if o.outcome == Outcome.COMPLETED]
 
 
-def _health_list(h: Any) -> list[Health]:
-    if isinstance(h, Health):
-        return [h]
-    if isinstance(h, dict):
-        return [v for v in h.values() if isinstance(v, Health)]
-    if isinstance(h, Iterable):
-        return [v for v in h if isinstance(v, Health)]
-    return []
-
-
 class Runner:
     """Runs ``plan`` on ``rig``; see the module docstring for the flow.
 
@@ -186,8 +192,9 @@ class Runner:
     exposure of the trials of an interrupted session into a resumed one.
     """
 
-    def __init__(self, protocol: ProtocolDef, plan: Plan, rig: RigLike, bus: Bus, clock: Clock,
-                 exciter: Exciter, operator: Operator, *, placements: Iterable[str] = (),
+    def __init__(self, protocol: ProtocolDefinition, plan: Plan, rig: RigLike, bus: Bus,
+                 clock: Clock, exciter: Exciter, operator: Operator, *,
+                 placements: Iterable[str] = (),
                  on_prompt: Callable[[Trial], None] | None = None, tick_s: float = 0.05,
                  max_tick_s: float | None = None, initial_vdv_m_s175: float = 0.0,
                  auto_redo: int = 1, reconnect_timeout_s: float = 60.0, plate: str = "plate",
@@ -259,12 +266,10 @@ class Runner:
             self._abort(f"interrupted by {self.interrupted_by}")
         finally:
             self.exciter.stop()
-        flush = getattr(self.rig, "flush", None)
-        if callable(flush):  # the samples a sensor still held back belong in the file
-            for item in flush():
-                self.bus.publish(item)
-                if isinstance(item, SampleBatch) and len(item) and item.placement == self.seat:
-                    self._guard_add(item)
+        for item in self.rig.flush():  # the samples a sensor still held back belong in the file
+            self.bus.publish(item)
+            if isinstance(item, SampleBatch) and len(item) and item.placement == self.seat:
+                self._guard_add(item)
         # the guard's last word, with every seat sample counted (what a resume carries over),
         # then the end of the session: the last event of the file
         self._event(EventKind.EXPOSURE, **self.guard.reading().as_extra())
@@ -285,7 +290,7 @@ class Runner:
                 self._on_batch(item, now)
         if now >= self._next_health_ns:
             self._next_health_ns = now + 1_000_000_000
-            for h in _health_list(self.rig.health()):
+            for h in self.rig.health():
                 self.bus.publish(h)
                 self.watchdog.health(h)
                 self.status.health[h.placement] = h
@@ -625,16 +630,8 @@ class Runner:
         self._next_reconnect_ns = now
 
     def _reconnect(self, placement: str) -> None:
-        rc = getattr(self.rig, "reconnect", None)
         try:
-            if callable(rc):
-                rc(placement)
-                return
-            sensors = getattr(self.rig, "sensors", None)
-            s = sensors.get(placement) if isinstance(sensors, dict) else next(
-                (x for x in sensors or () if getattr(x, "placement", None) == placement), None)
-            if s is not None:
-                s.reconnect()
+            self.rig.reconnect(placement)
         except Exception as exc:  # a failed attempt is retried; the operator sees why
             self.status.messages.append(f"reconnect {placement}: {exc}")
             del self.status.messages[:-5]
@@ -768,7 +765,7 @@ class Runner:
                                t.repeat, outcome, message, extra))
 
 
-def session_metadata(protocol: ProtocolDef, plan: Plan, *, session_id: str, operator: str,
+def session_metadata(protocol: ProtocolDefinition, plan: Plan, *, session_id: str, operator: str,
                      notes: str, rig: dict[str, str], software: str,
                      simulation: dict[str, str] | None = None,
                      subject: dict[str, str] | None = None) -> dict[str, dict[str, str]]:

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
-from analysis.model.params import ModelParams, Posture, get_posture, nominal_parameters
+from analysis.model.params import ModelParams, ModelPosture, get_posture, nominal_parameters
 from analysis.model.response import (
     ComplexArray,
     FloatArray,
@@ -90,7 +90,7 @@ def _full_contact_head(
 
 def contact_head_response(
     params: ModelParams | None,
-    posture: str | Posture,
+    posture: str | ModelPosture,
     stiffness_n_per_m: ArrayLike,
     damping_ns_per_m: ArrayLike,
     freqs_hz: ArrayLike,
@@ -193,7 +193,7 @@ class DesignResult:
 
 
 def _evaluate(
-    base: ModelParams, post: Posture, k: FloatArray, c: FloatArray, f: FloatArray
+    base: ModelParams, post: ModelPosture, k: FloatArray, c: FloatArray, f: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Peak, resonance (Hz) and area for paired points ``(k[i], c[i])``."""
     batch = contact_batch(base, k, c)

@@ -83,7 +83,7 @@ PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(ModelPar
 
 
 @dataclass(frozen=True)
-class Posture:
+class ModelPosture:
     """A sitting posture: the masses (1 head, 2 chest, 3 waist) touching the backrest."""
 
     name: str
@@ -95,15 +95,15 @@ class Posture:
         return tuple(1.0 if i in self.contacts else 0.0 for i in (1, 2, 3))  # type: ignore[return-value]
 
 
-def _posture(name: str, contacts: Iterable[int]) -> Posture:
+def _posture(name: str, contacts: Iterable[int]) -> ModelPosture:
     parts = {1: "head", 2: "chest back", 3: "waist back"}
     cs = frozenset(contacts)
     label = " + ".join(parts[i] for i in sorted(cs)) if cs else "no backrest"
-    return Posture(name, cs, label)
+    return ModelPosture(name, cs, label)
 
 
 #: The postures of the study: a0 (no backrest, the plain Wan model) .. a7 (full contact).
-POSTURES: dict[str, Posture] = {
+POSTURES: dict[str, ModelPosture] = {
     p.name: p
     for p in (
         _posture("a0", ()),
@@ -118,9 +118,9 @@ POSTURES: dict[str, Posture] = {
 }
 
 
-def get_posture(posture: str | Posture) -> Posture:
-    """Look a posture up by name (``a0``..``a7``); a ``Posture`` passes through."""
-    if isinstance(posture, Posture):
+def get_posture(posture: str | ModelPosture) -> ModelPosture:
+    """Look a posture up by name (``a0``..``a7``); a ``ModelPosture`` passes through."""
+    if isinstance(posture, ModelPosture):
         return posture
     try:
         return POSTURES[posture]

@@ -18,7 +18,7 @@ from analysis.model.params import (
     PARAM_NAMES,
     POSTURES,
     ModelParams,
-    Posture,
+    ModelPosture,
     get_posture,
     nominal_parameters,
 )
@@ -105,7 +105,7 @@ def _solve(p: Mapping[str, FloatArray], mask: Sequence[float], s: ComplexArray) 
 
 
 def frequency_response(
-    params: ParamsLike, posture: str | Posture, freqs_hz: ArrayLike
+    params: ParamsLike, posture: str | ModelPosture, freqs_hz: ArrayLike
 ) -> ComplexArray:
     """Complex seat-to-mass transmissibility of all four masses.
 
@@ -120,7 +120,7 @@ def frequency_response(
     return _solve(p, get_posture(posture).mask(), laplace(f))
 
 
-def stht(params: ParamsLike, posture: str | Posture, freqs_hz: ArrayLike) -> ComplexArray:
+def stht(params: ParamsLike, posture: str | ModelPosture, freqs_hz: ArrayLike) -> ComplexArray:
     """Complex seat-to-head transmissibility (head row of ``frequency_response``).
 
     Shape ``batch_shape + (n_freqs,)``; its modulus is STHT, its angle the phase in rad.
@@ -199,7 +199,7 @@ def curve_peak(freqs_hz: ArrayLike, magnitude: ArrayLike) -> Resonance:
 
 
 def refine_peaks(
-    p: Mapping[str, FloatArray], posture: Posture, freqs_hz: FloatArray, magnitude: FloatArray
+    p: Mapping[str, FloatArray], posture: ModelPosture, freqs_hz: FloatArray, magnitude: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Refine the grid maxima of a batch of model STHT curves by re-evaluating the model.
 
@@ -224,7 +224,7 @@ def refine_peaks(
 
 def find_resonance(
     params: ModelParams,
-    posture: str | Posture,
+    posture: str | ModelPosture,
     f_min_hz: float = F_MIN_HZ,
     f_max_hz: float = F_MAX_HZ,
     step_hz: float = STEP_HZ,

@@ -30,7 +30,7 @@ import rerun as rr
 import typer
 from numpy.typing import NDArray
 
-from daq.live import Dashboard, Estimator, ModelCurves, SinkSpec, open_sinks
+from daq.live import CurvesByPosture, Dashboard, Estimator, SinkSpec, open_sinks
 from daq.live.card import PlannedTrial, Progress
 from daq.live.dashboard import archive_recording
 from daq.live.sinks import LinkProbe, parse_grpc_url
@@ -103,7 +103,7 @@ def model_curves(
     transmissibility: Callable[[str, NDArray[np.float64]], NDArray[np.complex128]],
     postures: Iterable[str],
     freqs_hz: Sequence[float] | NDArray[np.float64] | None = None,
-) -> ModelCurves:
+) -> CurvesByPosture:
     """posture -> (freqs_hz, |STHT|) from a model ``transmissibility(posture, freqs_hz)``."""
     # fine enough to draw the model as a smooth line over the protocol's band, and beyond it
     grid = freqs_hz if freqs_hz is not None else np.arange(0.25, 6.001, 0.05)
@@ -111,7 +111,7 @@ def model_curves(
     return {p: (f, np.abs(transmissibility(p, f))) for p in postures}
 
 
-def nominal_model_curves(postures: Iterable[str]) -> ModelCurves:
+def nominal_model_curves(postures: Iterable[str]) -> CurvesByPosture:
     """Model curves of the nominal subject (``analysis.model``), or {} if it is unavailable."""
     try:
         from analysis.model import head_transmissibility, nominal_parameters
@@ -133,7 +133,7 @@ def open_dashboard(
     recording_name: str | None = None,
     postures: Sequence[str] = (),
     estimate: Estimator | None = None,
-    curves: ModelCurves | None = None,
+    curves: CurvesByPosture | None = None,
     echo: Callable[[str], Any] = typer.echo,
     t0_ns: int = 0,
     plan: Sequence[PlannedTrial] = (),

@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
-from daq.live.dashboard import Dashboard, DashboardStats, Estimator, ModelCurves
+from daq.live.dashboard import CurvesByPosture, Dashboard, DashboardStats, Estimator
 from daq.live.sinks import OpenedSinks, SinkSpec, open_sinks
 
-__all__ = ["Dashboard", "DashboardStats", "Estimator", "ModelCurves", "OpenedSinks", "SinkSpec",
-           "open_sinks"]
+__all__ = [
+           "CurvesByPosture",
+           "Dashboard",
+           "DashboardStats",
+           "Estimator",
+           "OpenedSinks",
+           "SinkSpec",
+           "open_sinks",
+]

@@ -48,7 +48,7 @@ Series = NDArray[np.float64]
 Estimator = Callable[[Series, Series, Series, float], complex]
 
 #: posture -> (frequencies_hz, |STHT|) of the model, drawn beside the measured curve.
-ModelCurves = Mapping[str, tuple[Any, Any]]
+CurvesByPosture = Mapping[str, tuple[Any, Any]]
 
 _PHASE_NAMES = {
     "prompt": "announced", "settle": "settling", "hold_start": "hold (steady)",
@@ -187,7 +187,7 @@ class Dashboard:
         archive: rr.RecordingStream | None = None,
         archive_batch_s: float = ARCHIVE_BATCH_S,
         estimate: Estimator | None = None,
-        model_curves: ModelCurves | None = None,
+        model_curves: CurvesByPosture | None = None,
         postures: Sequence[str] = (),
         progress: Progress | None = None,
         decimate_to_hz: float = 200.0,

@@ -128,20 +128,20 @@ def read_register(reg: int) -> bytes:
 
 
 @dataclass(frozen=True)
-class Command:
+class RegisterWrite:
     """One parsed host command: register and 16-bit value."""
 
     reg: int
     value: int
 
 
-def parse_commands(data: bytes) -> tuple[list[Command], bytes]:
+def parse_commands(data: bytes) -> tuple[list[RegisterWrite], bytes]:
     """Split host-to-device bytes into commands; returns them and the unparsed tail.
 
     Bytes before an ``FF AA`` header are dropped one at a time (resync), and an incomplete
     command at the end is returned so the caller can prepend it to the next read.
     """
-    cmds: list[Command] = []
+    cmds: list[RegisterWrite] = []
     i = 0
     n = len(data)
     while i < n:
@@ -151,7 +151,7 @@ def parse_commands(data: bytes) -> tuple[list[Command], bytes]:
             return cmds, data[-1:] if data.endswith(b"\xff") else b""
         if j + 5 > n:
             return cmds, data[j:]
-        cmds.append(Command(data[j + 2], data[j + 3] | data[j + 4] << 8))
+        cmds.append(RegisterWrite(data[j + 2], data[j + 3] | data[j + 4] << 8))
         i = j + 5
     return cmds, b""
 

@@ -11,7 +11,7 @@ import scipy.signal as sg
 from analysis.model import (
     POSTURES,
     ModelParams,
-    Posture,
+    ModelPosture,
     curve_peak,
     draw_subject,
     find_resonance,
@@ -83,7 +83,7 @@ def test_agrees_with_scipy_state_space(posture: str) -> None:
 
 def test_no_contact_posture_equals_a0() -> None:
     f = np.linspace(1, 20, 200)
-    empty = Posture("none", frozenset(), "no backrest")
+    empty = ModelPosture("none", frozenset(), "no backrest")
     np.testing.assert_array_equal(stht(NOMINAL, empty, f), stht(NOMINAL, "a0", f))
     # and a7 with its backrest springs and dampers removed is the plain model too
     bare = NOMINAL.replace(k10=0, k20=0, k30=0, c10=0, c20=0, c30=0)
@@ -99,7 +99,7 @@ def test_a0_ignores_backrest_parameters() -> None:
 @pytest.mark.parametrize("contact", [1, 2, 3])
 def test_small_contact_damping_lowers_a0_peak(contact: int) -> None:
     """A light damper from mass i to the seat (no spring) lowers a0's peak, the more the more."""
-    post = Posture(f"damper{contact}", frozenset({contact}), "damper only")
+    post = ModelPosture(f"damper{contact}", frozenset({contact}), "damper only")
     peaks = [
         find_resonance(NOMINAL.replace(**{f"k{contact}0": 0.0, f"c{contact}0": c}), post).peak
         for c in (0.0, 50.0, 200.0, 500.0)

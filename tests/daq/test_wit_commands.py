@@ -49,7 +49,7 @@ def test_unsupported_values_raise_clear_errors(fn: object, arg: int) -> None:
 def test_parse_commands_resyncs_and_keeps_tail() -> None:
     stream = b"\x00" + c.unlock() + b"\x13" + c.set_rate(100) + c.save()[:3]
     cmds, tail = c.parse_commands(stream)
-    assert cmds == [c.Command(0x69, 0xB588), c.Command(0x03, 0x09)]
+    assert cmds == [c.RegisterWrite(0x69, 0xB588), c.RegisterWrite(0x03, 0x09)]
     more, rest = c.parse_commands(tail + c.save()[3:])
-    assert more == [c.Command(0x00, 0)]
+    assert more == [c.RegisterWrite(0x00, 0)]
     assert rest == b""
