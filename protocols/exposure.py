@@ -152,3 +152,51 @@ class ExposureGuard:
         if self._trial_to is None:
             self._trial_to = self._sum4
         return self.reading()
+
+
+@dataclass(frozen=True)
+class GateStep:
+    """One reading of the gate: the guard's figures, whether the action value was just
+    reached (warn once), and whether the run must stop (at the limit, not overridden)."""
+
+    reading: ExposureReading
+    warn: bool
+    stop: bool
+
+
+class ExposureGate:
+    """The exposure gate: a small machine with a deadline and a step, which the runner drives.
+
+    Every second of the session (``deadline_ns``) ``step`` reads the guard; at the action
+    value it warns once; at the limit it stops the run until the operator overrides it (or
+    aborts), and a plate is not started at the limit (``blocks_start``).
+    """
+
+    def __init__(self, guard: ExposureGuard, period_s: float = 1.0) -> None:
+        self.guard = guard
+        self.period_ns = round(period_s * 1e9)
+        self.deadline_ns = 0  #: when the next reading is due
+        self.overridden = False
+        self._warned = False
+
+    def step(self, now_ns: int) -> GateStep | None:
+        """The reading if one is due, else None."""
+        if now_ns < self.deadline_ns:
+            return None
+        self.deadline_ns = now_ns + self.period_ns
+        r = self.guard.reading()
+        warn = r.action != "ok" and not self._warned
+        self._warned = self._warned or warn
+        return GateStep(r, warn, r.action == "limit" and not self.overridden)
+
+    def blocks_start(self) -> bool:
+        """True at the limit unless the operator overrode it: no plate is started."""
+        return self.guard.reading().action == "limit" and not self.overridden
+
+    def read_now(self) -> None:
+        """Make the next step read at once."""
+        self.deadline_ns = 0
+
+    def override(self) -> None:
+        """The operator goes on past the limit."""
+        self.overridden = True

@@ -37,7 +37,8 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from protocols.runner import Command, RunStatus, State
+from protocols.interfaces import Command, RunStatus
+from protocols.states import State
 
 _KEYS = {"p": "pause", "r": "resume", "s": "skip", "d": "redo", "n": "note", "a": "abort",
          "y": "yes", "yes": "yes", "no": "no"}

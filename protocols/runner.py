@@ -1,8 +1,10 @@
 """The runner: executes a plan against a rig, publishing everything on a ``Bus``.
 
-An explicit state machine (``State``, ``TRANSITIONS``) driven by one loop on an injected clock:
+An explicit state machine (``protocols.states``) driven by one loop on an injected clock:
 every ``tick_s`` of session time it polls the rig, publishes every item, reads the operator's
-commands (which act at once, at the next tick) and advances the current state. Trial flow
+commands (which act at once, at the next tick) and advances the current state. Three small
+machines with a deadline and a step do the waiting: the frequency lock (``protocols.lock``),
+the exposure gate (``protocols.exposure``) and sensor recovery (``protocols.recovery``). Trial flow
 (docs/contracts.md "Trial events"): ``prompt`` -> frequency lock -> ``settle`` -> ``hold_start``
 -> ``hold_end`` -> ``trial_end`` -> ``rest``.
 
@@ -17,167 +19,31 @@ from __future__ import annotations
 import platform
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
-from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from daq.clock import Clock
-from daq.dsp.signals import drive_frequency, vertical_acceleration
 from daq.events import EventKind, Outcome
-from daq.stream import Bus, Event, Health, SampleBatch, StreamItem
+from daq.stream import Bus, Event, SampleBatch
 from protocols.definition import Plan, ProtocolDefinition, Trial
 from protocols.exciter import Exciter
-from protocols.exposure import ExposureGuard, ExposureReading
+from protocols.exposure import ExposureGate, ExposureGuard
+from protocols.interfaces import (
+    COMMAND_KINDS,
+    Command,
+    Operator,
+    Question,
+    RigLike,
+    RunResult,
+    RunStatus,
+    TrialOutcome,
+)
+from protocols.lock import FrequencyLock, LockState, lock_window_s
+from protocols.recovery import RecoveryStep, SensorRecovery
+from protocols.states import IN_TRIAL, TRANSITIONS, VIBRATING, IllegalTransitionError, S, State
 from protocols.watchdog import Fault, Watchdog
-
-
-class State(StrEnum):
-    """Run states."""
-
-    IDLE = "idle"
-    PROMPTING = "prompting"  #: trial announced; waiting for the operator, then frequency lock
-    SETTLING = "settling"  #: vibration on, subject in posture; settle time discarded
-    HOLDING = "holding"  #: the steady window
-    RESTING = "resting"
-    PAUSED = "paused"
-    DONE = "done"
-    ABORTED = "aborted"
-
-
-S = State
-#: Allowed transitions; anything else is a bug and raises.
-TRANSITIONS: dict[State, frozenset[State]] = {
-    S.IDLE: frozenset({S.PROMPTING, S.DONE, S.ABORTED}),
-    S.PROMPTING: frozenset({S.PROMPTING, S.SETTLING, S.RESTING, S.PAUSED, S.DONE, S.ABORTED}),
-    S.SETTLING: frozenset({S.HOLDING, S.PROMPTING, S.RESTING, S.PAUSED, S.DONE, S.ABORTED}),
-    S.HOLDING: frozenset({S.PROMPTING, S.RESTING, S.PAUSED, S.DONE, S.ABORTED}),
-    S.RESTING: frozenset({S.PROMPTING, S.PAUSED, S.DONE, S.ABORTED}),
-    S.PAUSED: frozenset({S.PROMPTING, S.RESTING, S.DONE, S.ABORTED}),
-    S.DONE: frozenset(),
-    S.ABORTED: frozenset(),
-}
-_IN_TRIAL = (S.PROMPTING, S.SETTLING, S.HOLDING)
-_VIBRATING = (S.SETTLING, S.HOLDING)
-
-
-class IllegalTransitionError(RuntimeError):
-    """The runner tried a transition that ``TRANSITIONS`` does not allow."""
-
-
-@dataclass(frozen=True)
-class Command:
-    """An operator command: pause, resume, skip, redo, note, abort, yes, no."""
-
-    kind: str
-    text: str = ""
-
-
-COMMAND_KINDS = ("pause", "resume", "skip", "redo", "note", "abort", "yes", "no")
-
-
-@dataclass(frozen=True)
-class Question:
-    """Something the operator must answer (``yes``/``no``); ``auto`` is what ``--yes`` says."""
-
-    text: str
-    auto: bool
-    on_yes: Callable[[], None] = field(repr=False)
-    on_no: Callable[[], None] = field(repr=False)
-
-
-@dataclass
-class RunStatus:
-    """What the operator interface shows, refreshed every tick."""
-
-    t_ns: int = 0
-    state: State = S.IDLE
-    trial: Trial | None = None
-    attempt: int = 0
-    done: int = 0
-    total: int = 0
-    countdown_s: float = 0.0
-    question: str = ""
-    auto_answer: bool = True
-    exposure: ExposureReading | None = None
-    health: dict[str, Health] = field(default_factory=dict)
-    messages: list[str] = field(default_factory=list)
-
-
-class Operator(Protocol):
-    """An operator interface: fed the status, gives back commands (never blocks)."""
-
-    def update(self, status: RunStatus) -> None:
-        """Show ``status``."""
-        ...
-
-    def commands(self) -> list[Command]:
-        """Commands given since the last call."""
-        ...
-
-    def close(self) -> None:
-        """Give the terminal back (the run is over)."""
-        ...
-
-
-class RigLike(Protocol):
-    """What the runner needs of ``daq.rig.Rig``."""
-
-    def poll(self) -> list[StreamItem]:
-        """What every sensor delivered since the last call (never blocks)."""
-        ...
-
-    def flush(self) -> list[StreamItem]:
-        """Samples the sensors still hold back (at the end of the run)."""
-        ...
-
-    def health(self) -> list[Health]:
-        """Health of each sensor."""
-        ...
-
-    def reconnect(self, placement: str) -> None:
-        """Reopen the sensor at ``placement``; raises while it is gone."""
-        ...
-
-
-@dataclass(frozen=True)
-class TrialOutcome:
-    """How one attempt of a trial ended."""
-
-    trial_id: str
-    posture: str
-    frequency_hz: float
-    repeat: int
-    attempt: int
-    outcome: str
-    reason: str
-    measured_hz: float | None
-
-
-@dataclass
-class RunResult:
-    """The end of a run."""
-
-    state: State
-    message: str
-    outcomes: list[TrialOutcome]
-    vdv_total_m_s175: float
-    history: list[State]
-    interrupted_by: str | None = None  #: the stop signal that ended it (``Ctrl-C``, ``SIGTERM``)
-
-    def to_pandas(self) -> Any:
-        """One row per trial attempt."""
-        import pandas as pd
-
-        return pd.DataFrame([asdict(o) for o in self.outcomes])
-
-    @property
-    def completed(self) -> list[str]:
-        """Ids of the completed trials."""
-        return [o.trial_id for o in self.outcomes if o.outcome == Outcome.COMPLETED]
 
 
 class Runner:
@@ -206,7 +72,7 @@ class Runner:
         self.tick_s = tick_s
         self.max_tick_s = max_tick_s
         self.plate, self.seat = plate, seat
-        self.auto_redo, self.reconnect_timeout_ns = auto_redo, int(reconnect_timeout_s * 1e9)
+        self.auto_redo, self.reconnect_timeout_s = auto_redo, reconnect_timeout_s
         pl = tuple(placements) or ("forehead", "backhead", "seat", "plate")
         self.watchdog = Watchdog(pl)
         self.guard = ExposureGuard(protocol.exposure.action_vdv_m_s175,
@@ -224,20 +90,12 @@ class Runner:
         self._phase_end_ns = 0
         self._paused_left_ns = 0
         self._resume_to: State = S.PROMPTING
-        self._locking = False
-        self._lock_since_ns = 0
-        self._next_lock_ns = 0
+        self.gate = ExposureGate(self.guard)
+        self._lock: FrequencyLock | None = None  #: while the plate is brought to frequency
+        self._recovery: SensorRecovery | None = None  #: while failed sensors are brought back
         self._measured_hz: float | None = None
         self._guard_attempt: tuple[str, int] | None = None  # the attempt the guard's share is of
-        self._plate_buf: list[tuple[NDArray[np.int64], NDArray[np.float32]]] = []
         self._next_health_ns = 0
-        self._next_exposure_ns = 0
-        self._warned_action = False
-        self._overridden = False
-        self._recovering: list[Fault] = []
-        self._recover_since_ns = 0
-        self._reconnected = False
-        self._next_reconnect_ns = 0
         self._message = ""
         self.interrupted_by: str | None = None  #: the stop signal that ended the run
 
@@ -311,14 +169,14 @@ class Runner:
         # Health is not a deadline: it goes out at the first step a second after the last one,
         # and a grid of its own, out of phase with the exposure's, would double the steps.
         deadlines: list[int] = []
-        if st in _VIBRATING:
-            deadlines += [self._phase_end_ns, self._next_exposure_ns]
+        if st in VIBRATING:
+            deadlines += [self._phase_end_ns, self.gate.deadline_ns]
         elif st == S.RESTING:
             deadlines.append(self._phase_end_ns)
-        elif st == S.PROMPTING and self._locking:
-            deadlines.append(self._next_lock_ns)
-        elif st == S.PAUSED and self._recovering:
-            deadlines.append(self._next_reconnect_ns)
+        elif st == S.PROMPTING and self._lock is not None:
+            deadlines.append(self._lock.deadline_ns)
+        elif st == S.PAUSED and self._recovery is not None:
+            deadlines.append(self._recovery.deadline_ns)
         else:
             return tick  # waiting for the operator: commands are read every tick
         ahead = [d - now for d in deadlines if d > now]
@@ -339,8 +197,8 @@ class Runner:
         cols = b.columns
         if not all(k in cols for k in ("ax", "ay", "az")):
             return
-        if b.placement == self.plate and self._locking:
-            self._plate_buf.append((b.t_ns, np.stack([cols["ax"], cols["ay"], cols["az"]])))
+        if b.placement == self.plate and self._lock is not None:
+            self._lock.add(b.t_ns, np.stack([cols["ax"], cols["ay"], cols["az"]]))
         if b.placement == self.seat:  # every second of it, whatever the state: for safety
             self._guard_add(b)
 
@@ -351,14 +209,14 @@ class Runner:
 
     def _advance(self, now: int) -> None:
         self._guard_exposure(now)
-        if self.state in _VIBRATING:
+        if self.state in VIBRATING:
             faults = self.watchdog.check(now)
             if faults:
                 self._sensor_fault(faults, now)
         if self._question is not None:
             return
-        if self.state == S.PROMPTING and self._locking:
-            self._try_lock(now)
+        if self.state == S.PROMPTING and self._lock is not None:
+            self._try_lock(self._lock, now)
         elif self.state == S.SETTLING and now >= self._phase_end_ns:
             self._goto(S.HOLDING)
             hold_s = self._t.hold_s - self._t.settle_s
@@ -371,8 +229,8 @@ class Runner:
             self._rest_or_next()
         elif self.state == S.RESTING and now >= self._phase_end_ns:
             self._next_trial()
-        elif self.state == S.PAUSED and self._recovering:
-            self._recover(now)
+        elif self.state == S.PAUSED and self._recovery is not None:
+            self._recover(self._recovery, now)
 
     # -- transitions ------------------------------------------------------------------------
 
@@ -417,7 +275,7 @@ class Runner:
                           message=f"Tell the subject: {posture.instruction} Then {motor}.",
                           instruction=posture.instruction, motor_hz=t.frequency_hz,
                           amplitude_mm=self.protocol.amplitude_mm, hold_s=t.hold_s,
-                          settle_s=t.settle_s, duration_s=self._lock_window_s())
+                          settle_s=t.settle_s, duration_s=lock_window_s(t.frequency_hz))
         if self.on_prompt is not None:
             self.on_prompt(t)
         self.exciter.set_frequency(t.frequency_hz)
@@ -431,27 +289,20 @@ class Runner:
         self._ask(q, True, self._start_vibration, lambda: self._skip(no_reason))
 
     def _start_vibration(self) -> None:
-        if self.guard.reading().action == "limit" and not self._overridden:
-            self._next_exposure_ns = 0  # no plate at the limit: the reading pauses and asks
+        if self.gate.blocks_start():
+            self.gate.read_now()  # no plate at the limit: the reading pauses and asks
             self._guard_exposure(self.clock.now_ns())
             return
         self.exciter.start()
-        now = self.clock.now_ns()
-        self._locking, self._plate_buf = True, []
-        self._lock_since_ns = now
-        self._next_lock_ns = now + self._ns(self._lock_window_s())
+        self._lock = FrequencyLock(self._t.frequency_hz, self.protocol.frequency_tolerance_hz,
+                                   self.protocol.lock_timeout_s, self.clock.now_ns())
 
-    def _lock_window_s(self) -> float:
-        return max(2.0, 3.0 / self._t.frequency_hz)
-
-    def _try_lock(self, now: int) -> None:
-        if now < self._next_lock_ns:
-            return
-        self._next_lock_ns = now + 500_000_000
-        f_meas = self._measure_plate(now)
-        tol = self.protocol.frequency_tolerance_hz
-        if f_meas is not None and abs(f_meas - self._t.frequency_hz) <= tol:
-            self._locking = False
+    def _try_lock(self, lock: FrequencyLock, now: int) -> None:
+        step = lock.step(now)
+        f_meas = step.measured_hz
+        if step.state == LockState.LOCKED:
+            assert f_meas is not None
+            self._lock = None
             self._measured_hz = f_meas
             self._goto(S.SETTLING)
             self._trial_event(EventKind.SETTLE, message=f"frequency lock: plate at {f_meas:.3f} Hz",
@@ -459,14 +310,14 @@ class Runner:
             self.watchdog.arm(now)
             self._phase_end_ns = now + self._ns(self._t.settle_s)
             return
-        if now - self._lock_since_ns < self._ns(self.protocol.lock_timeout_s):
+        if step.state == LockState.WAITING:
             return
         got = "no drive on the plate" if f_meas is None else f"plate at {f_meas:.2f} Hz"
         reason = (f"frequency lock failed: {got}, scheduled {self._t.frequency_hz:g} Hz "
-                  f"(tolerance {tol:g} Hz)")
+                  f"(tolerance {lock.tolerance_hz:g} Hz)")
         self._trial_event(EventKind.WARNING, message=reason)
         self.exciter.stop()
-        self._locking = False
+        self._lock = None
 
         def retry() -> None:
             self.exciter.set_frequency(self._t.frequency_hz)
@@ -474,27 +325,9 @@ class Runner:
 
         self._ask(f"{reason}. Retry (y) or skip (s)?", False, retry, lambda: self._skip(reason))
 
-    def _measure_plate(self, now: int) -> float | None:
-        window_ns = self._ns(self._lock_window_s())
-        buf = [(t, a) for t, a in self._plate_buf if t[-1] >= now - window_ns]
-        self._plate_buf = buf
-        if not buf:
-            return None
-        t = np.concatenate([b[0] for b in buf])
-        a = np.concatenate([b[1] for b in buf], axis=1).astype(np.float64)
-        keep = t >= now - window_ns
-        t, a = t[keep], a[:, keep]
-        if t.size < 64 or (t[-1] - t[0]) < 0.8 * window_ns:
-            return None
-        fs = (t.size - 1) / ((t[-1] - t[0]) * 1e-9)
-        a_vert, _ = vertical_acceleration(a[0], a[1], a[2])
-        if float(np.std(a_vert)) < 0.02:  # m/s²: a few LSB, i.e. the plate is not moving
-            return None
-        return drive_frequency(a_vert, fs)
-
     def _end_vibration(self) -> None:
         self.exciter.stop()
-        self._locking = False
+        self._lock = None
 
     def _end_trial(self, outcome: str, reason: str) -> None:
         t = self._t
@@ -524,20 +357,20 @@ class Runner:
                           duration_s=rest_s)
 
     def _skip(self, reason: str) -> None:
-        if self.state in _VIBRATING:
+        if self.state in VIBRATING:
             self._end_vibration()
         self.exciter.stop()
-        self._locking = False
+        self._lock = None
         self._trial_event(EventKind.SKIP, message=reason)
         self._end_trial(Outcome.SKIPPED, reason)
         self._rest_or_next()
 
     def _interrupt(self, outcome: str, reason: str) -> None:
         """End the trial in progress as ``outcome`` and queue it again."""
-        if self.state in _VIBRATING:
+        if self.state in VIBRATING:
             self._end_vibration()
         self.exciter.stop()
-        self._locking = False
+        self._lock = None
         self._end_trial(outcome, reason)
         self._queue.appendleft(self._t)
 
@@ -546,7 +379,7 @@ class Runner:
             self._paused_left_ns = max(0, self._phase_end_ns - self.clock.now_ns())
             self._resume_to = S.RESTING
         else:
-            if self.state in _IN_TRIAL:
+            if self.state in IN_TRIAL:
                 # Every prompt gets its trial_end, so the file shows each attempt whole.
                 self._question = None
                 self._interrupt(Outcome.ABORTED, reason)
@@ -557,7 +390,7 @@ class Runner:
     def _resume(self) -> None:
         if self.state != S.PAUSED:
             return
-        self._recovering = []
+        self._recovery = None
         self._question = None
         self._trial_event(EventKind.RESUME)
         if self._resume_to == S.RESTING:
@@ -569,8 +402,8 @@ class Runner:
     def _abort(self, reason: str) -> None:
         if self.state in (S.DONE, S.ABORTED):
             return
-        if self.state in _IN_TRIAL and self._trial is not None:
-            if self.state in _VIBRATING:
+        if self.state in IN_TRIAL and self._trial is not None:
+            if self.state in VIBRATING:
                 self._end_vibration()
             self._end_trial(Outcome.ABORTED, reason)
         self.exciter.stop()
@@ -590,26 +423,25 @@ class Runner:
     def _guard_exposure(self, now: int) -> None:
         """A reading every second of the session, in every state (its events are the
         trial's while a trial runs); at the limit the run pauses, in a trial or between."""
-        if now < self._next_exposure_ns:
+        gate = self.gate.step(now)
+        if gate is None:
             return
-        self._next_exposure_ns = now + 1_000_000_000
-        r = self.guard.reading()
+        r = gate.reading
         self.status.exposure = r
         # a trial's event while it runs; between trials the session's, not the last trial's
-        ev = self._trial_event if self.state in _IN_TRIAL else self._event
-        ev("exposure", **r.as_extra())
-        if r.action != "ok" and not self._warned_action:
-            self._warned_action = True
-            ev("warning", message=(
+        ev = self._trial_event if self.state in IN_TRIAL else self._event
+        ev(EventKind.EXPOSURE, **r.as_extra())
+        if gate.warn:
+            ev(EventKind.WARNING, message=(
                 f"exposure: VDV {r.vdv_total_m_s175:.1f} m/s^1.75 reached the action value "
                 f"{r.action_m_s175:g}"))
-        if r.action == "limit" and not self._overridden and self.state != S.PAUSED:
+        if gate.stop and self.state != S.PAUSED:
             reason = (f"exposure limit: VDV {r.vdv_total_m_s175:.1f} m/s^1.75 >= "
                       f"{r.limit_m_s175:g}")
             self._pause(reason)
 
             def override() -> None:
-                self._overridden = True
+                self.gate.override()
                 self._event(EventKind.OVERRIDE, message=f"operator overrode the {reason}")
                 self._resume()
 
@@ -624,10 +456,7 @@ class Runner:
         self._goto(S.PAUSED)
         self._resume_to = S.PROMPTING
         self._trial_event(EventKind.PAUSE, message=f"watchdog: {reason}")
-        self._recovering = faults
-        self._recover_since_ns = now
-        self._reconnected = False
-        self._next_reconnect_ns = now
+        self._recovery = SensorRecovery(faults, now, self.reconnect_timeout_s)
 
     def _reconnect(self, placement: str) -> None:
         try:
@@ -636,12 +465,10 @@ class Runner:
             self.status.messages.append(f"reconnect {placement}: {exc}")
             del self.status.messages[:-5]
 
-    def _recover(self, now: int) -> None:
-        if now < self._next_reconnect_ns:
-            return
-        # Healthy again once every sensor has delivered (and reported) since the reconnect.
-        if self._reconnected and not self.watchdog.check(now):
-            self._recovering = []
+    def _recover(self, recovery: SensorRecovery, now: int) -> None:
+        step = recovery.step(now, lambda: self.watchdog.check(now))
+        if step == RecoveryStep.RECOVERED:
+            self._recovery = None
             self._trial_event(EventKind.WARNING, message="sensors recovered")
             t = self._queue[0]
             auto = self._auto_redos.get(t.trial_id, 0) < self.auto_redo
@@ -659,21 +486,15 @@ class Runner:
                 self._skip("sensor fault; redo declined")
 
             self._ask(f"Sensors are back. Redo {t.trial_id} (y) or skip it (n)?", auto, redo, skip)
-            return
-        if now - self._recover_since_ns > self.reconnect_timeout_ns:
-            names = ", ".join(f.placement for f in self._recovering)
+        elif step == RecoveryStep.TIMED_OUT:
+            names = ", ".join(recovery.placements)
             self._ask(f"{names} did not come back. Keep trying (y) or abort the session (n)?",
-                      False, self._keep_trying, lambda: self._abort(f"sensor lost: {names}"))
-            return
-        for f in self._recovering:
-            self._reconnect(f.placement)
-        self.watchdog.arm(now)
-        self._reconnected = True
-        self._next_reconnect_ns = now + 1_500_000_000
-
-    def _keep_trying(self) -> None:
-        self._recover_since_ns = self.clock.now_ns()
-        self._reconnected = False
+                      False, lambda: recovery.keep_trying(self.clock.now_ns()),
+                      lambda: self._abort(f"sensor lost: {names}"))
+        elif step == RecoveryStep.RECONNECT:
+            for placement in recovery.placements:
+                self._reconnect(placement)
+            self.watchdog.arm(now)
 
     # -- commands ---------------------------------------------------------------------------
 
@@ -710,7 +531,7 @@ class Runner:
 
     def _cmd_skip(self, reason: str) -> None:
         st = self.state
-        if st in _IN_TRIAL:
+        if st in IN_TRIAL:
             self._question = None
             self._skip(reason)
         elif (st == S.RESTING or st == S.PAUSED) and self._queue:
@@ -722,13 +543,13 @@ class Runner:
             self._end_trial(Outcome.SKIPPED, reason)
             self._trial = prev
             if st == S.PAUSED:
-                self._recovering, self._question = [], None
+                self._recovery, self._question = None, None
             if not any(x.status == "planned" for x in self._queue) and st == S.RESTING:
                 self._next_trial()
 
     def _cmd_redo(self) -> None:
         st = self.state
-        if st in _VIBRATING:
+        if st in VIBRATING:
             self._trial_event(EventKind.REDO, message="redo requested by operator")
             self._interrupt(Outcome.INVALID, "redo requested by operator")
             self._next_trial()
@@ -737,7 +558,7 @@ class Runner:
             self._question = None
             self._interrupt(Outcome.ABORTED, "prompt repeated by operator")
             self._next_trial()
-        elif st == S.PAUSED and self._question is not None and self._recovering:
+        elif st == S.PAUSED and self._question is not None and self._recovery is not None:
             self.command(Command("yes"))
         elif st == S.RESTING and self._prev is not None and self._prev.outcome != Outcome.COMPLETED:
             t = next(x for x in self.plan.trials if x.trial_id == self._prev.trial_id)

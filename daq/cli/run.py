@@ -327,8 +327,9 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
     from protocols.exciter import Exciter, ManualExciter, SimExciter
+    from protocols.interfaces import Operator
     from protocols.operator import AutoOperator, TerminalOperator
-    from protocols.runner import Operator, Runner, session_metadata
+    from protocols.runner import Runner, session_metadata
 
     start_ns = 0
     if session is not None:

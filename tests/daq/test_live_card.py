@@ -312,8 +312,9 @@ def test_freshness_line_and_card_when_the_link_falls_behind(tmp_path: Path) -> N
 def test_terminal_panel_says_when_its_status_is_old() -> None:
     from rich.console import Console
 
+    from protocols.interfaces import RunStatus
     from protocols.operator import STALE_S, TerminalOperator, render
-    from protocols.runner import RunStatus, State
+    from protocols.states import State
 
     def text(panel: Any) -> str:
         out = Console(file=io.StringIO(), width=120)

@@ -26,8 +26,10 @@ from daq.session import SessionWriteError, SessionWriter, open_session
 from daq.stream import Bus, Event, SampleBatch, StreamItem
 from protocols.definition import expand_plan, parse_protocol
 from protocols.exciter import SimExciter
+from protocols.interfaces import Command, RunStatus
 from protocols.operator import Cue, ScriptedOperator
-from protocols.runner import Command, Runner, RunStatus, State
+from protocols.runner import Runner
+from protocols.states import State
 
 SHORT = """
 [protocol]

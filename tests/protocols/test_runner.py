@@ -13,16 +13,10 @@ from daq.clock import SimulatedClock
 from daq.session import SessionWriter, open_session
 from daq.stream import Bus, Event, StreamItem
 from protocols.definition import expand_plan, parse_protocol
+from protocols.interfaces import Command, RunResult, RunStatus
 from protocols.operator import AutoOperator, Cue, ScriptedOperator, parse_command
-from protocols.runner import (
-    TRANSITIONS,
-    Command,
-    IllegalTransitionError,
-    Runner,
-    RunResult,
-    RunStatus,
-    State,
-)
+from protocols.runner import Runner
+from protocols.states import TRANSITIONS, IllegalTransitionError, State
 
 from .fakes import FakeExciter, FakeRig
 
