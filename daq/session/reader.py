@@ -21,11 +21,11 @@ from collections.abc import Iterable, Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
-import pandas as pd
 import zstandard
 
-from daq.events import EventKind, Outcome, TrialRecord, build_trials
+from daq.events import TrialRecord, build_trials
 from daq.session import schemas
+from daq.session.contents import Chunk, Contents, Damage, NotASessionError, SampleRun
 from daq.session.counts import (
     Loss,
     SensorStats,
@@ -35,6 +35,7 @@ from daq.session.counts import (
     join_heads,
     losses_from_text,
 )
+from daq.session.losses import mark_losses, merged_damages
 from daq.session.records import (
     MSG_DTYPE,
     REC,
@@ -46,24 +47,21 @@ from daq.session.records import (
     read_message_index,
     walk_records,
 )
-from daq.session.scan import (
-    Chunk,
-    Contents,
-    Damage,
-    NotASessionError,
-    SampleRun,
-    end_losses,
-    losses,
-    read_file,
-)
+from daq.session.samples import GROUP_BYTES, SampleTable, sample_table
+from daq.session.scan import end_losses, losses, read_file
 from daq.stream import Event, Health, RawChunk
 
 __all__ = ["Damage", "Loss", "Message", "SampleTable", "SensorStats", "Session",
            "SessionFileError", "TrialRecord", "build_trials", "open_session"]
 
+
 _SB_HEAD_SIZE = 20
+
+
 _SB_DTYPE = np.dtype([("magic", "<u4"), ("first", "<i8"), ("n", "<u4"), ("ncols", "<u2"),
                       ("names_len", "<u2")])  # packed: the 20-byte batch header
+
+
 _SB_V2_U32 = int.from_bytes(schemas.SB_MAGICS[0], "little")
 
 
@@ -79,67 +77,6 @@ class Message(NamedTuple):
     log_time: int
     publish_time: int
     data: memoryview
-
-
-class SampleTable:
-    """Samples of one sensor: per-sample times (ns), sample indices and float32 columns.
-
-    ``index`` (each sample's index in the sensor's stream) is computed when first asked for,
-    from each batch's first index: a 3-hour table does not carry 150 MB it rarely needs.
-    """
-
-    def __init__(self, t_ns: np.ndarray[Any, np.dtype[np.int64]],
-                 columns: dict[str, np.ndarray[Any, np.dtype[np.float32]]],
-                 index: np.ndarray[Any, np.dtype[np.int64]] | None = None, *,
-                 batches: tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]] | None = None
-                 ) -> None:
-        self.t_ns = t_ns
-        self.columns = columns
-        self._index = index
-        self._batches = batches  # (first index, samples) per batch
-
-    @property
-    def index(self) -> np.ndarray[Any, np.dtype[np.int64]]:
-        if self._index is None:
-            if self._batches is None:
-                self._index = np.empty(0, dtype=np.int64)
-            else:
-                first, n = self._batches
-                ends = np.cumsum(n)
-                self._index = (np.repeat(first - (ends - n), n)
-                               + np.arange(int(ends[-1]) if ends.size else 0))
-        return self._index
-
-    def __len__(self) -> int:
-        return int(self.t_ns.shape[0])
-
-    def to_pandas(self) -> pd.DataFrame:
-        """Table with ``t_ns``, ``index`` and one column per channel (units: SAMPLE_UNITS)."""
-        data: dict[str, Any] = {"t_ns": self.t_ns}
-        if len(self.index) == len(self.t_ns):
-            data["index"] = self.index
-        data.update(self.columns)
-        return pd.DataFrame(data)
-
-
-_GROUP_BYTES = 32 << 20  # decompressed chunk data handled per vectorised pass
-
-
-def _table(names: tuple[str, ...], parts: list[tuple[Any, Any]], firsts: list[Any],
-           counts: list[Any]) -> SampleTable:
-    """One table of the parts, each copied once into its final array."""
-    total = sum(int(t.shape[0]) for t, _b in parts)
-    t_ns = np.empty(total, dtype=np.int64)
-    block = np.empty((len(names), total), dtype=np.float32)
-    pos = 0
-    while parts:
-        t, b = parts.pop(0)  # each part is released once copied
-        t_ns[pos : pos + t.shape[0]] = t
-        block[:, pos : pos + t.shape[0]] = b
-        pos += int(t.shape[0])
-    batches = ((np.concatenate(firsts), np.concatenate(counts)) if firsts
-               else (np.empty(0, np.int64), np.empty(0, np.int64)))
-    return SampleTable(t_ns, {name: block[i] for i, name in enumerate(names)}, batches=batches)
 
 
 class Session:
@@ -298,7 +235,7 @@ class Session:
                        else offsets[np.isin(cids, list(wanted))])
                 group.append((data, sel))
                 size += len(data)
-                if size >= _GROUP_BYTES:
+                if size >= GROUP_BYTES:
                     flush()
             flush()
         if whole is not None:
@@ -309,7 +246,7 @@ class Session:
                        else (np.empty(0, np.int64), np.empty(0, np.int64)))
             return SampleTable(whole[0], {name: whole[1][i] for i, name in enumerate(names)},
                                batches=batches)
-        return _table(names, parts, firsts, counts)
+        return sample_table(names, parts, firsts, counts)
 
     def _copy_batches(self, data: bytes, body: np.ndarray[Any, Any], names: tuple[str, ...]
                       ) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any],
@@ -497,7 +434,7 @@ class Session:
         for name in (schemas.RESUME_RECORD, schemas.RECOVERED_RECORD):
             found += losses_from_text(self.metadata.get(name, {}).get("losses"))
         self.losses = sorted(set(found), key=lambda x: (x.topic, x.after_ns or -1))
-        self.damages = _merged(damages)
+        self.damages = merged_damages(damages)
 
     def _count(self, c: Contents, windows: Windows) -> list[Loss]:
         """Count the sample batches the scan found, per placement in one vectorised pass."""
@@ -650,53 +587,6 @@ class Session:
                     topic = self._topics.get(cid)
                     if topic is not None:
                         yield Message(topic, seq, log, pub, mv[off + 31 : off + 9 + length])
-
-
-def _merged(damages: list[Damage]) -> list[Damage]:
-    """Damaged parts in file order, adjacent ones of the same chunk joined."""
-    out: list[Damage] = []
-    for d in sorted(damages, key=lambda d: (d.start, d.end)):
-        if out and out[-1].end == d.start and d.what.startswith("unreadable"):
-            out[-1] = Damage(out[-1].start, d.end, out[-1].what)
-        else:
-            out.append(d)
-    return out
-
-
-def mark_losses(records: list[TrialRecord], events: list[Event], found: list[Loss]) -> None:
-    """Mark the attempts that lost data in a damaged part of the file ``invalid``.
-
-    An attempt loses its numbers when samples of its steady window are missing, or when
-    trial events of its own may be missing: a span of lost events that lies after its prompt
-    (or its first event, if the prompt is lost) and before its trial_end (or, without one,
-    up to the next event kept). Samples lost outside the steady window are noted only.
-    """
-    prompts = {(e.trial_id, e.t_ns) for e in events if e.kind == EventKind.PROMPT}
-    ends = {(e.trial_id, e.t_ns) for e in events if e.kind == EventKind.TRIAL_END}
-    lost_events = [x for x in found if x.topic == schemas.EVENTS_TOPIC]
-    lost_samples = [x for x in found if x.topic.startswith(schemas.SAMPLES_PREFIX)]
-    for rec in records:
-        # its own events lie after its prompt (at its first event: the prompt may be lost)
-        # and up to its trial_end (without one: up to the next event kept)
-        after = rec.start_ns if (rec.trial_id, rec.start_ns) in prompts else rec.start_ns - 1
-        until = rec.end_ns if (rec.trial_id, rec.end_ns) in ends else rec.end_ns + 1
-        why: list[str] = []
-        n_ev = sum(x.messages for x in lost_events if x.overlaps(after + 1, until))
-        if n_ev:
-            why.append(f"{n_ev} of its events lost in a damaged part of the file")
-        hold = rec.hold_start_ns, rec.hold_end_ns
-        noted: list[str] = []
-        for x in lost_samples:
-            what = f"{x.seconds():.1f} s of {x.topic[len(schemas.SAMPLES_PREFIX):]} samples"
-            if hold[0] is not None and hold[1] is not None and x.overlaps(hold[0] + 1, hold[1]):
-                why.append(f"{what} of its steady window lost in a damaged part of the file")
-            elif x.overlaps(rec.start_ns, rec.end_ns):
-                noted.append(f"{what} outside its steady window lost in a damaged part")
-        if noted:
-            rec.extra["damage"] = "; ".join(noted)
-        if why and (rec.status == Outcome.COMPLETED or rec.reason == "no trial_end recorded"):
-            rec.status = Outcome.INVALID
-            rec.reason = "; ".join(why)
 
 
 def open_session(path: str | os.PathLike[str]) -> Session:

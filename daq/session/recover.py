@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from daq.session import schemas
+from daq.session.contents import Damage
 from daq.session.counts import Loss, Windows, losses_to_text
 from daq.session.reader import Session, open_session
-from daq.session.scan import Damage
 from daq.session.writer import CopyResult, SessionWriteError, SessionWriter
 
 

@@ -31,7 +31,7 @@ import zstandard
 
 from daq.session import schemas
 from daq.session.counts import BatchCounter, Windows, losses_to_text
-from daq.session.records import McapOut
+from daq.session.mcap_out import McapOut
 from daq.stream import Event, Health, RawChunk, SampleBatch, StreamItem
 
 if TYPE_CHECKING:
