@@ -31,8 +31,8 @@ from numpy.typing import NDArray
 from analysis.trials import SessionAnalysis
 from daq.dsp.signals import G_M_S2
 from daq.live import blueprint as bp
+from daq.live.blueprint import series_styles
 from daq.live.curves import CurvePlot
-from daq.live.dashboard import series_styles
 from daq.session import Session
 
 TIMELINE = "time"

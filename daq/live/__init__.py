@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from daq.live.dashboard import CurvesByPosture, Dashboard, DashboardStats, Estimator
+from daq.live.dashboard import CurvesByPosture, Dashboard, DashboardStats
+from daq.live.hold import Estimator
 from daq.live.sinks import OpenedSinks, SinkSpec, open_sinks
 
 __all__ = [

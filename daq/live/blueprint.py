@@ -12,7 +12,7 @@ export (``analysis.rerun_export``): ``COLORS``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import rerun as rr
@@ -256,7 +256,24 @@ def live_blueprint(postures: Sequence[str] = (), *, window_s: float = 8.0,
     )
 
 
+def series_styles(log: Callable[..., None]) -> None:
+    """Name and colour every plotted series once (static), as the live dashboard and the
+    after-the-fact export both show them."""
+    for p in PLACEMENTS:
+        log(accel_path(p), rr.SeriesLines(names=NAMES[p], colors=COLORS[p]), static=True)
+    for loc in LOCATIONS:
+        log(f"{STHT_LIVE}/{loc}", rr.SeriesLines(names=NAMES[loc], colors=COLORS[loc],
+                                                    widths=4.0 if loc == "head" else 1.5),
+            static=True)
+    # the model as dots: a line would hide the head's, which is often right on it
+    log(f"{STHT_LIVE}/model", rr.SeriesPoints(names=NAMES["model"], colors=COLORS["model"],
+                                                 marker_sizes=2.5), static=True)
+    for series, name, color in EXPOSURE_SERIES.values():
+        log(f"{EXPOSURE}/{series}", rr.SeriesLines(names=name, colors=COLORS[color],
+                                                      widths=2.0), static=True)
+
+
 __all__ = ["ACCEL", "COLORS", "CURVES", "EVENTS", "EXPOSURE", "EXPOSURE_SERIES",
            "HEALTH", "LOCATIONS", "NAMES", "PHASE", "PLACEMENTS", "RUNNING", "STHT_LIVE",
            "STHT_TRIAL", "TIMELINE", "TRIAL", "WARN_KINDS", "accel_path", "curve_path",
-           "event_line", "exposure_values", "live_blueprint", "trial_label"]
+           "event_line", "exposure_values", "live_blueprint", "series_styles", "trial_label"]

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 from daq.live.blueprint import NAMES
+from daq.stream import PLACEMENTS, Health
 
 
 @dataclass(frozen=True)
@@ -197,3 +198,24 @@ def trial_card(c: CardState) -> str:
     if foot:
         lines += ["", " · ".join(foot)]
     return "\n".join(lines)
+
+
+def health_table(health: Mapping[str, Health]) -> str:
+    """The sensor table, narrow enough for a quarter of a 1280-pixel screen."""
+    rows = ["| sensor | Hz | drops | errors | V |", "|---|---|---|---|---|"]
+    notes = []
+    for p in PLACEMENTS:
+        x = health.get(p)
+        if x is None:
+            continue
+        batt = "—" if x.battery_v is None else f"{x.battery_v:.2f}"
+        rate = f"{x.delivered_hz:.0f}" if x.connected else "**LOST**"
+        rows.append(f"| {NAMES[p]} | {rate} | {x.suspected_drops} | {x.checksum_errors} | "
+                    f"{batt} |")
+        if x.message:
+            notes.append(f"**{NAMES[p]}**: {x.message}")
+    configured = {f"{x.configured_hz:.0f}" for x in health.values()}
+    rows.append("")
+    rows.append(f"expected {'/'.join(sorted(configured))} Hz" + (" · " if notes else "")
+                + " · ".join(notes))
+    return "\n".join(rows)

@@ -32,20 +32,15 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from daq.dsp.estimators import head_stht
-from daq.dsp.signals import G_M_S2
 from daq.events import TRIAL_KINDS, EventKind, Outcome
 from daq.live import blueprint as bp
-from daq.live.card import CardState, Progress, trial_card
-from daq.live.curves import Curve, CurvePlot, LivePoint, model_at
-from daq.stream import HEAD_PLACEMENTS, PLACEMENTS, Event, Health, SampleBatch, StreamItem
+from daq.live.blueprint import series_styles
+from daq.live.card import CardState, Progress, health_table, trial_card
+from daq.live.curves import CurvePlot, LivePoint, model_at
+from daq.live.hold import Estimator, PostureCurves, SensorState, hold_stht
+from daq.stream import Event, Health, SampleBatch, StreamItem
 
 log = logging.getLogger(__name__)
-
-#: ``estimate(seat, head, t_s, f_hz) -> complex`` head/seat transmissibility at the drive
-#: frequency; the CLI injects the lock-in of ``daq.dsp.signals`` (tests inject their own).
-Series = NDArray[np.float64]
-Estimator = Callable[[Series, Series, Series, float], complex]
 
 #: posture -> (frequencies_hz, |STHT|) of the model, drawn beside the measured curve.
 CurvesByPosture = Mapping[str, tuple[Any, Any]]
@@ -73,64 +68,6 @@ def archive_recording(application_id: str, recording_id: str | None = None) -> r
         application_id, recording_id=recording_id,
         batcher_config=rr.ChunkBatcherConfig(flush_tick=ARCHIVE_FLUSH_TICK_S),
     )
-
-
-def stht_magnitudes(per_sensor: Mapping[str, complex]) -> dict[str, float]:
-    """location -> |STHT|: each head sensor's, and the study's head when both are there."""
-    out = {p: abs(h) for p, h in per_sensor.items() if p in HEAD_PLACEMENTS}
-    if all(p in out for p in HEAD_PLACEMENTS):
-        return {"head": head_stht(out["forehead"], out["backhead"]), **out}
-    return out
-
-
-def series_styles(log: Callable[..., None]) -> None:
-    """Name and colour every plotted series once (static), as the live dashboard and the
-    after-the-fact export both show them."""
-    for p in PLACEMENTS:
-        log(bp.accel_path(p), rr.SeriesLines(names=bp.NAMES[p], colors=bp.COLORS[p]), static=True)
-    for loc in bp.LOCATIONS:
-        log(f"{bp.STHT_LIVE}/{loc}", rr.SeriesLines(names=bp.NAMES[loc], colors=bp.COLORS[loc],
-                                                    widths=4.0 if loc == "head" else 1.5),
-            static=True)
-    # the model as dots: a line would hide the head's, which is often right on it
-    log(f"{bp.STHT_LIVE}/model", rr.SeriesPoints(names=bp.NAMES["model"], colors=bp.COLORS["model"],
-                                                 marker_sizes=2.5), static=True)
-    for series, name, color in bp.EXPOSURE_SERIES.values():
-        log(f"{bp.EXPOSURE}/{series}", rr.SeriesLines(names=name, colors=bp.COLORS[color],
-                                                      widths=2.0), static=True)
-
-
-def health_table(health: Mapping[str, Health]) -> str:
-    """The sensor table, narrow enough for a quarter of a 1280-pixel screen."""
-    rows = ["| sensor | Hz | drops | errors | V |", "|---|---|---|---|---|"]
-    notes = []
-    for p in PLACEMENTS:
-        x = health.get(p)
-        if x is None:
-            continue
-        batt = "—" if x.battery_v is None else f"{x.battery_v:.2f}"
-        rate = f"{x.delivered_hz:.0f}" if x.connected else "**LOST**"
-        rows.append(f"| {bp.NAMES[p]} | {rate} | {x.suspected_drops} | {x.checksum_errors} | "
-                    f"{batt} |")
-        if x.message:
-            notes.append(f"**{bp.NAMES[p]}**: {x.message}")
-    configured = {f"{x.configured_hz:.0f}" for x in health.values()}
-    rows.append("")
-    rows.append(f"expected {'/'.join(sorted(configured))} Hz" + (" · " if notes else "")
-                + " · ".join(notes))
-    return "\n".join(rows)
-
-
-@dataclass
-class _Sensor:
-    """Decimation and gravity state of one sensor."""
-
-    factor: int = 0
-    gravity: NDArray[np.float64] | None = None
-    carry_t: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
-    carry_a: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 3)))
-    hold_t: list[NDArray[np.float64]] = field(default_factory=list)
-    hold_v: list[NDArray[np.float64]] = field(default_factory=list)
 
 
 @dataclass
@@ -233,7 +170,7 @@ class Dashboard:
         self._closed = False
         self._postures: list[str] = list(dict.fromkeys(
             [*postures, *(t.posture for t in self.progress.trials), *self.model_curves]))
-        self._sensors: dict[str, _Sensor] = {}
+        self._sensors: dict[str, SensorState] = {}
         self._card = CardState(total=self.progress.total, done=self.progress.done)
         self._trial: Event | None = None
         self._phase_start_s = 0.0
@@ -243,7 +180,7 @@ class Dashboard:
         self._live: dict[str, float] = {}  # location -> |STHT| of the hold so far
         self._now_s = 0.0
         #: posture -> location -> frequency_hz -> [|STHT| of each completed hold]
-        self._curves: dict[str, dict[str, dict[float, list[float]]]] = {}
+        self._curves = PostureCurves()
         self._pending_hold: dict[str, float] = {}
         self._health: dict[str, Health] = {}
         #: entity path -> (the last text logged there, when, s)
@@ -389,35 +326,13 @@ class Dashboard:
         if n == 0 or not all(k in cols for k in ("ax", "ay", "az")):
             return
         self.stats.samples_in += n
-        s = self._sensors.setdefault(batch.placement, _Sensor())
+        s = self._sensors.setdefault(batch.placement, SensorState())
         t = (batch.t_ns - self._t0_ns).astype(np.float64) * 1e-9
         a = np.stack([cols["ax"], cols["ay"], cols["az"]], axis=1).astype(np.float64)
-        if s.factor == 0:
-            if n < 2 or t[-1] <= t[0]:
-                s.factor = 1
-            else:
-                fs_hz = (n - 1) / (t[-1] - t[0])
-                s.factor = max(1, round(fs_hz / self.decimate_to_hz))
-        if s.carry_t.size:
-            t = np.concatenate([s.carry_t, t])
-            a = np.concatenate([s.carry_a, a])
-        m = (t.shape[0] // s.factor) * s.factor
-        s.carry_t, s.carry_a = t[m:], a[m:]
-        if m == 0:
+        taken = s.take(t, a, self.decimate_to_hz, self.gravity_tau_s)
+        if taken is None:
             return
-        # Block means: a boxcar anti-alias filter, ample for 1-20 Hz drives at ~200 Hz.
-        td = t[:m].reshape(-1, s.factor).mean(axis=1)
-        ad = a[:m].reshape(-1, s.factor, 3).mean(axis=1)
-        mean = ad.mean(axis=0)
-        if s.gravity is None:
-            s.gravity = mean
-        else:
-            span_s = td[-1] - td[0] + 1.0 / self.decimate_to_hz
-            alpha = 1.0 - math.exp(-span_s / self.gravity_tau_s)
-            s.gravity = s.gravity + alpha * (mean - s.gravity)
-        norm = float(np.linalg.norm(s.gravity))
-        unit = s.gravity / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
-        vert = (ad @ unit - 1.0) * G_M_S2
+        td, vert = taken
         self.stats.samples_out += int(td.shape[0])
         for lane in self._lanes:
             out_t = lane.out_t.setdefault(batch.placement, [])
@@ -462,42 +377,22 @@ class Dashboard:
 
     # -- STHT -------------------------------------------------------------------------
 
-    def _hold_series(self, placement: str) -> tuple[Series, Series] | None:
-        s = self._sensors.get(placement)
-        if s is None or not s.hold_t:
-            return None
-        return np.concatenate(s.hold_t), np.concatenate(s.hold_v)
-
-    def _compute(self) -> dict[str, float]:
-        """|STHT| of the hold so far: each head sensor's against the seat, and the head's."""
-        trial = self._trial
-        if self.estimate is None or trial is None or not trial.frequency_hz:
-            return {}
-        seat = self._hold_series("seat")
-        if seat is None or seat[0].shape[0] < 4:
-            return {}
-        t_seat, v_seat = seat
-        out: dict[str, complex] = {}
-        for head in HEAD_PLACEMENTS:
-            hs = self._hold_series(head)
-            if hs is None or hs[0].shape[0] < 4:
-                continue
-            # Put the head on the seat's sample times: the estimator takes one time base.
-            lo, hi = max(t_seat[0], hs[0][0]), min(t_seat[-1], hs[0][-1])
-            keep = (t_seat >= lo) & (t_seat <= hi)
-            if keep.sum() < 4:
-                continue
-            t = t_seat[keep]
-            head_v = np.interp(t, hs[0], hs[1])
-            out[head] = complex(self.estimate(v_seat[keep], head_v, t, float(trial.frequency_hz)))
-        self.stats.estimates += 1
-        return stht_magnitudes(out)
-
     def _model_here(self) -> float | None:
         ev = self._trial
         if ev is None or ev.posture is None or ev.frequency_hz is None:
             return None
         return model_at(self.model_curves.get(ev.posture), float(ev.frequency_hz))
+
+    def _compute(self) -> dict[str, float]:
+        """|STHT| of the hold so far (``daq.live.hold.hold_stht``)."""
+        trial = self._trial
+        if self.estimate is None or trial is None or not trial.frequency_hz:
+            return {}
+        out = hold_stht(self._sensors, self.estimate, float(trial.frequency_hz))
+        if out is None:
+            return {}
+        self.stats.estimates += 1
+        return out
 
     def _estimate_live(self) -> None:
         self._live = self._compute()
@@ -524,9 +419,7 @@ class Dashboard:
     def _add_to_curve(self, ev: Event) -> None:
         if not self._pending_hold or ev.posture is None or ev.frequency_hz is None:
             return
-        per_loc = self._curves.setdefault(ev.posture, {})
-        for loc, v in self._pending_hold.items():
-            per_loc.setdefault(loc, {}).setdefault(float(ev.frequency_hz), []).append(v)
+        self._curves.add(ev.posture, float(ev.frequency_hz), self._pending_hold)
         self._pending_hold = {}
         if ev.posture not in self._postures:
             self._postures.append(ev.posture)
@@ -534,24 +427,16 @@ class Dashboard:
         self._log_posture_curve(ev.posture)
         self._draw_curve(ev.posture)
 
-    def _measured(self, posture: str) -> dict[str, Curve]:
-        """location -> (frequencies, mean |STHT| of the completed holds) of ``posture``."""
-        out: dict[str, Curve] = {}
-        for loc, by_f in self._curves.get(posture, {}).items():
-            freqs = sorted(by_f)
-            out[loc] = (freqs, [float(np.mean(by_f[f])) for f in freqs])
-        return out
-
     def _log_posture_curve(self, posture: str) -> None:
         """The posture's curve so far, at ``CURVES/<posture>/<location>`` (points in data
         units: Hz, |STHT|), for whoever browses the recording."""
-        for loc, (f, v) in self._measured(posture).items():
+        for loc, (f, v) in self._curves.measured(posture).items():
             self._log(f"{bp.curve_path(posture)}/{loc}",
                       rr.Points2D(np.column_stack([f, v]), colors=bp.COLORS[loc]))
 
     def _draw_curve(self, posture: str, live: LivePoint | None = None) -> None:
         """The running posture's plot: measured points, the model line, this hold."""
-        self._plot.draw(f"posture {posture}", self._measured(posture),
+        self._plot.draw(f"posture {posture}", self._curves.measured(posture),
                         self.model_curves.get(posture), live)
 
     # -- events and health ------------------------------------------------------------
