@@ -24,7 +24,7 @@ from daq.sample_times import SampleTimeModel
 from daq.stream import Health, RawChunk, SampleBatch, StreamItem
 from daq.transports import Transport, TransportError
 from daq.wit.decoder import Decoder, RegisterReply
-from daq.wit.device import WitDevice
+from daq.wit.device import TransportLink, WitDevice
 
 SILENT_S = 2.0  #: no bytes (or no valid frames) for this long means a silent sensor, s
 RECONNECT_EVERY_S = 2.0  #: how often a lost sensor is retried, s
@@ -44,7 +44,7 @@ def gravity_direction(ax: float, ay: float, az: float) -> str:
     return f"{sign}{'xyz'[i]} ({off:.0f}° off)"
 
 
-class Sensor:
+class Sensor(TransportLink):
     """One sensor of the rig: its transport, decoder, sample-time model and health.
 
     ``configured_hz`` is the rate the sensor should deliver; ``device_id`` (24 hex digits) is
@@ -253,30 +253,8 @@ class Sensor:
         """Close the transport."""
         self.transport.close()
 
-    # --- the driver's port (daq.wit.device.RegisterPort) ----------------------------------------
-
-    @property
-    def url(self) -> str:
-        """The transport's URL."""
-        return self.transport.url
-
-    @property
-    def connected(self) -> bool:
-        """Whether the transport is connected."""
-        return self.transport.connected
-
-    def write(self, data: bytes) -> None:
-        """Send a command to the device."""
-        self.transport.write(data)
-
-    def expect_read(self, reg: int) -> None:
-        """Name the register a pending read asked for."""
-        self.decoder.expect_read(reg)
+    # --- the driver's port (daq.wit.device.RegisterPort; the rest from TransportLink) -----------
 
     def pump(self, timeout_s: float) -> None:
         """Poll while the driver waits; the items are kept for the next ``poll()``."""
         self._held += self.poll(timeout_s)
-
-    def set_baud(self, baud: int) -> None:
-        """Switch the host side's speed."""
-        self.transport.set_baud(baud)

@@ -55,7 +55,36 @@ class RegisterPort(Protocol):
         ...
 
 
-class TransportPort:
+class TransportLink:
+    """What a ``RegisterPort`` passes straight to its ``transport`` (with its decoder)."""
+
+    transport: Transport
+    decoder: Decoder
+
+    @property
+    def url(self) -> str:
+        """The transport's URL."""
+        return self.transport.url
+
+    @property
+    def connected(self) -> bool:
+        """Whether the transport is connected."""
+        return self.transport.connected
+
+    def write(self, data: bytes) -> None:
+        """Send a command to the device."""
+        self.transport.write(data)
+
+    def expect_read(self, reg: int) -> None:
+        """Name the register a pending read asked for."""
+        self.decoder.expect_read(reg)
+
+    def set_baud(self, baud: int) -> None:
+        """Switch the host side's speed."""
+        self.transport.set_baud(baud)
+
+
+class TransportPort(TransportLink):
     """A ``RegisterPort`` over a bare transport: a decoder of its own, samples dropped."""
 
     def __init__(self, transport: Transport, clock: Clock) -> None:
@@ -64,27 +93,11 @@ class TransportPort:
         self.decoder = Decoder()
         self.replies: list[RegisterReply] = []
 
-    @property
-    def url(self) -> str:
-        return self.transport.url
-
-    @property
-    def connected(self) -> bool:
-        return self.transport.connected
-
-    def write(self, data: bytes) -> None:
-        self.transport.write(data)
-
-    def expect_read(self, reg: int) -> None:
-        self.decoder.expect_read(reg)
-
     def pump(self, timeout_s: float) -> None:
+        """Take what arrived; its register replies go to ``replies``."""
         data = b"".join(d for _, d in self.transport.read(timeout_s))
         if data:
             self.replies.extend(self.decoder.feed(data).replies)
-
-    def set_baud(self, baud: int) -> None:
-        self.transport.set_baud(baud)
 
 
 @dataclass(frozen=True)
