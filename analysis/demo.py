@@ -37,7 +37,7 @@ def record_subject(seed: int, out_dir: Path, protocol: str = "demo") -> Path:
 
 def report_task(an: Any, out_dir: Path) -> Path:
     """Write one session's report; returns its page."""
-    from analysis.session_report import write_session_report
+    from analysis.report.session import write_session_report
 
     return Path(write_session_report(an, out_dir).html)
 
@@ -61,7 +61,8 @@ def run_demo(out: Path, subjects: int, *, echo: Callable[[str], None] = print,
     from analysis.cohort.dataset import write_trials_dataset
     from analysis.cohort.executor import default_jobs, executor
     from analysis.cohort.run import analyze_sessions
-    from analysis.group import analyze_group, write_group_report
+    from analysis.report.group import write_group_report
+    from analysis.statistics import analyze_group
     from analysis.trials import AnalysisError
 
     t0 = time.monotonic()

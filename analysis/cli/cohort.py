@@ -81,7 +81,8 @@ def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, schedul
     from analysis.cohort.dataset import write_trials_dataset
     from analysis.cohort.executor import ExecutorError, default_jobs, executor
     from analysis.cohort.run import analyze_sessions
-    from analysis.group import GroupError, analyze_group, write_group_report
+    from analysis.report.group import write_group_report
+    from analysis.statistics import GroupError, analyze_group
     from analysis.trials import AnalysisError
 
     seen: dict[Path, Path] = {}

@@ -28,16 +28,13 @@ from pathlib import Path
 from typing import Any
 
 MAGIC = b"wbv-lab session cache 1\n"
-#: The modules whose code and module-level settings decide one session's analysis. Those that
-#: do not exist in this version are skipped; the group statistics and the report are not here.
-ANALYSIS_MODULES = (
-    "analysis.trials", "analysis.session", "analysis.dose",
-    "daq.dsp.signals", "daq.dsp.iso2631", "daq.dsp.estimators",
-    "daq.events", "daq.session.reader", "daq.session.samples", "daq.session.indexed",
-    "daq.session.scan", "daq.session.records", "daq.session.counts",
-)
+#: The code that decides one session's analysis: modules, and packages (every file in them).
+#: ``analyze_session`` imports nothing else of ours (a test checks it), so the group
+#: statistics and the report are not here: changing them keeps the cache.
+ANALYSIS_CODE = ("analysis.trials", "analysis.exposure", "daq.dsp", "daq.events", "daq.stream",
+                 "daq.session")
 #: The modules whose UPPER_CASE constants are the analysis settings.
-SETTINGS_MODULES = ("analysis.trials", "analysis.session", "analysis.dose")
+SETTINGS_MODULES = ("analysis.trials", "analysis.exposure")
 
 
 def software_version() -> str:
@@ -59,13 +56,23 @@ def _existing(names: tuple[str, ...]) -> list[str]:
     return out
 
 
+def _sources(name: str) -> list[Path]:
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.origin or not os.path.exists(spec.origin):
+        return []
+    origin = Path(spec.origin)
+    if spec.submodule_search_locations:  # a package: every file in it
+        return sorted(origin.parent.rglob("*.py"))
+    return [origin]
+
+
 def code_digest() -> str:
-    """SHA-256 of the source of ``ANALYSIS_MODULES`` (those that exist)."""
+    """SHA-256 of the source of ``ANALYSIS_CODE``."""
     h = hashlib.sha256()
-    for name in _existing(ANALYSIS_MODULES):
-        spec = importlib.util.find_spec(name)
-        if spec is not None and spec.origin and os.path.exists(spec.origin):
-            h.update(name.encode() + b"\0" + Path(spec.origin).read_bytes() + b"\0")
+    for name in _existing(ANALYSIS_CODE):
+        for path in _sources(name):
+            where = path.as_posix().rsplit(f"/{name.split('.')[0]}/", 1)[-1]  # in the package
+            h.update(where.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
 

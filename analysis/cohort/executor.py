@@ -23,6 +23,8 @@ T = TypeVar("T")
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: Modules a local worker has imported before its first task (the fork server preloads them).
 PRELOAD = ("analysis.trials",)
+#: How long ``--scheduler`` waits for the scheduler to answer.
+CONNECT_TIMEOUT_S = 10.0
 
 
 class ExecutorError(Exception):
@@ -60,14 +62,15 @@ def process_pool(jobs: int) -> ProcessPoolExecutor:
 
 
 @contextlib.contextmanager
-def dask_executor(address: str, *, timeout_s: float = 10.0) -> Iterator[Executor]:
+def dask_executor(address: str, *, timeout_s: float | None = None) -> Iterator[Executor]:
     """Tasks on the Dask cluster whose scheduler is at ``address`` (``tcp://HOST:8786``)."""
     try:
         from dask.distributed import Client
     except ImportError:
         raise ExecutorError("--scheduler needs Dask: pip install 'wbv-lab[cluster]'") from None
     try:
-        client = Client(address, timeout=timeout_s,  # type: ignore[no-untyped-call]
+        client = Client(address,  # type: ignore[no-untyped-call]
+                        timeout=CONNECT_TIMEOUT_S if timeout_s is None else timeout_s,
                         set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         raise ExecutorError(f"cannot reach the Dask scheduler at {address}: {exc}") from None

@@ -327,8 +327,9 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
     from protocols.exciter import Exciter, ManualExciter, SimExciter
+    from protocols.interfaces import Operator
     from protocols.operator import AutoOperator, TerminalOperator
-    from protocols.runner import Operator, Runner, session_metadata
+    from protocols.runner import Runner, session_metadata
 
     start_ns = 0
     if session is not None:
@@ -357,7 +358,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             simulation=world.truth() if world is not None else None, subject=subject_info)
         carried = _kept_vdv(session)
         if session is not None:
-            md["session"]["resumed_from"] = str(session.path if hasattr(session, "path") else "")
+            md["session"]["resumed_from"] = str(session.path)
             md["session"]["kept_trials"] = str(len(done))
             # the subject's dose before this run: the resumed file keeps it even if this run
             # stops before its guard's first reading
@@ -398,9 +399,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             with stop:
                 result = runner.run()
         finally:
-            close = getattr(op, "close", None)
-            if callable(close):
-                close()
+            op.close()
         writer.close()
         end.complete, end.outcomes = True, result.outcomes
         end.reason = (ExitReason.DONE if result.state.value == "done"
@@ -429,7 +428,7 @@ def _kept_vdv(session: Any) -> float:
     subject received counts, whether the trial was kept or not."""
     if session is None:
         return 0.0
-    from analysis.trials import guard_readings
+    from analysis.exposure import guard_readings
 
     guard, carried = guard_readings(session.events, session.metadata)
     return max(guard, carried) if math.isfinite(guard) else carried

@@ -12,7 +12,7 @@ export (``analysis.rerun_export``): ``COLORS``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import rerun as rr
@@ -45,6 +45,13 @@ LOCATIONS: tuple[str, ...] = ("head", *HEAD_PLACEMENTS)
 Rgb = tuple[int, int, int]
 
 #: One colour per placement, everywhere (Okabe–Ito palette: tells apart with colour blindness).
+#: the plot box in scene units (the view's y axis points down; the transform flips it)
+BOX_W, BOX_H = 100.0, 50.0
+#: what the view shows, scene units: the box with room for the tick labels below and left,
+#: the title above and the legend on the right (panels are wider than tall at both sizes)
+PLOT_BOUNDS: dict[str, tuple[float, float]] = {"x_range": (-11.0, 133.0),
+                                               "y_range": (-7.0, 62.0)}
+
 COLORS: dict[str, Rgb] = {
     "head": (230, 159, 0),  # orange: the study's head STHT, the number that matters
     "forehead": (86, 180, 233),  # sky blue
@@ -186,7 +193,6 @@ def curve_view(plot: str, name: str) -> rrb.Spatial2DView:
     points and lines that follow the time cursor, which a bar chart or a time series cannot
     do over a frequency axis. The view's origin is the plot's parent, so that the plot's own
     transform (data units to the plot box) applies."""
-    from daq.live.curves import PLOT_BOUNDS
 
     parent = plot.rsplit("/", 1)[0] or "/"
     return rrb.Spatial2DView(origin=parent, contents=[f"{plot}/**"], name=name,
@@ -250,7 +256,24 @@ def live_blueprint(postures: Sequence[str] = (), *, window_s: float = 8.0,
     )
 
 
+def series_styles(log: Callable[..., None]) -> None:
+    """Name and colour every plotted series once (static), as the live dashboard and the
+    after-the-fact export both show them."""
+    for p in PLACEMENTS:
+        log(accel_path(p), rr.SeriesLines(names=NAMES[p], colors=COLORS[p]), static=True)
+    for loc in LOCATIONS:
+        log(f"{STHT_LIVE}/{loc}", rr.SeriesLines(names=NAMES[loc], colors=COLORS[loc],
+                                                    widths=4.0 if loc == "head" else 1.5),
+            static=True)
+    # the model as dots: a line would hide the head's, which is often right on it
+    log(f"{STHT_LIVE}/model", rr.SeriesPoints(names=NAMES["model"], colors=COLORS["model"],
+                                                 marker_sizes=2.5), static=True)
+    for series, name, color in EXPOSURE_SERIES.values():
+        log(f"{EXPOSURE}/{series}", rr.SeriesLines(names=name, colors=COLORS[color],
+                                                      widths=2.0), static=True)
+
+
 __all__ = ["ACCEL", "COLORS", "CURVES", "EVENTS", "EXPOSURE", "EXPOSURE_SERIES",
            "HEALTH", "LOCATIONS", "NAMES", "PHASE", "PLACEMENTS", "RUNNING", "STHT_LIVE",
            "STHT_TRIAL", "TIMELINE", "TRIAL", "WARN_KINDS", "accel_path", "curve_path",
-           "event_line", "exposure_values", "live_blueprint", "trial_label"]
+           "event_line", "exposure_values", "live_blueprint", "series_styles", "trial_label"]

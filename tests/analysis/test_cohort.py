@@ -19,11 +19,11 @@ from typer.testing import CliRunner
 
 from analysis import trials as trials_mod
 from analysis.cli import app
-from analysis.cohort.cache import MAGIC, SessionCache
+from analysis.cohort.cache import ANALYSIS_CODE, MAGIC, SessionCache
 from analysis.cohort.dataset import KEYS, write_trials_dataset
 from analysis.cohort.executor import SerialExecutor, executor
 from analysis.cohort.run import analyze_sessions
-from analysis.group import GroupAnalysis, analyze_group
+from analysis.statistics import GroupAnalysis, analyze_group
 from tests.analysis.synth import write_session
 
 FACTOR = {"a0": 1.0, "a1": 0.8, "a2": 0.9}
@@ -83,9 +83,11 @@ def test_two_local_workers_give_the_serial_statistics_exactly(
 def test_dask_local_cluster_gives_the_serial_statistics_exactly(
         cohort: list[str], serial: GroupAnalysis) -> None:
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                  memory_limit="1GiB", silence_logs=logging.ERROR) as cluster:
+    dask = pytest.importorskip("dask")
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                     host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                     memory_limit="1GiB", silence_logs=logging.ERROR) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         with executor(scheduler=cluster.scheduler_address) as ex:
             run = analyze_sessions(cohort, ex, SessionCache(None))
@@ -93,7 +95,11 @@ def test_dask_local_cluster_gives_the_serial_statistics_exactly(
     _assert_same_statistics(analyze_group(run.analyses, fit_model=False), serial)
 
 
-def test_an_unreachable_scheduler_is_one_clear_error(tmp_path: Path, cohort: list[str]) -> None:
+def test_an_unreachable_scheduler_is_one_clear_error(tmp_path: Path, cohort: list[str],
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from analysis.cohort import executor as ex_mod
+
+    monkeypatch.setattr(ex_mod, "CONNECT_TIMEOUT_S", 0.5)
     res = CliRunner().invoke(app, ["group", *cohort[:2], "--no-fit", "--out",
                                    str(tmp_path / "g"), "--scheduler", "tcp://127.0.0.1:9"])
     assert res.exit_code == 2
@@ -265,3 +271,13 @@ def test_demo_cohort_same_statistics_serial_local_and_dask(tmp_path: Path) -> No
             executor(scheduler=cluster.scheduler_address) as ex:
         remote = analyze_sessions(paths, ex, SessionCache(None)).analyses
     _assert_same_statistics(analyze_group(remote), serial)
+
+
+def test_cache_key_covers_all_the_code_a_session_analysis_runs() -> None:
+    code = ("import sys, analysis.trials, daq.session; print(' '.join(m for m in sys.modules "
+            "if m.split('.')[0] in ('analysis', 'daq', 'protocols')))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True).stdout.split()
+    uncovered = [m for m in loaded if m not in ("analysis", "daq")
+                 and not any(m == c or m.startswith(c + ".") for c in ANALYSIS_CODE)]
+    assert not uncovered, f"the cache key does not cover {uncovered}: add them to ANALYSIS_CODE"
