@@ -7,7 +7,7 @@ import math
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import pandas as pd
 import typer
@@ -136,22 +136,27 @@ def register(app: typer.Typer) -> None:
 
     @app.command("session")
     def session_cmd(
-        path: Path = typer.Argument(..., help="Session file (.mcap) written by `daq run`."),
-        out: Path | None = typer.Option(None, "--out", help="Output directory [out/<name>]."),
-        rerun: Path | None = typer.Option(None, "--rerun", help="Also export a Rerun .rrd."),
-        rerun_view: bool = typer.Option(False, "--rerun-view", help="Open it in the viewer."),
-        full_rate: bool = typer.Option(
-            False, "--full-rate", help="The .rrd with every channel at the sensors' rate "
-            "(tens of times larger; by default the vertical acceleration at 100 Hz)."),
+        path: Annotated[Path, typer.Argument(help="Session file (.mcap) written by `daq run`.")],
+        out: Annotated[Path | None, typer.Option(
+            "--out", help="Output directory [out/<name>].")] = None,
+        rerun: Annotated[Path | None, typer.Option(
+            "--rerun", help="Also export a Rerun .rrd.")] = None,
+        rerun_view: Annotated[bool, typer.Option(
+            "--rerun-view", help="Open it in the viewer.")] = False,
+        full_rate: Annotated[bool, typer.Option(
+            "--full-rate", help="The .rrd with every channel at the sensors' rate "
+            "(tens of times larger; by default the vertical acceleration at 100 Hz).")] = False,
     ) -> None:
         """Analyse one session: STHT per trial and posture, report in DIR."""
         run_session(path, out, rerun, rerun_view, full_rate)
 
     @app.command("group")
     def group_cmd(
-        paths: list[Path] = typer.Argument(..., help="Session files, one or more per subject."),
-        out: Path = typer.Option(Path("out/group"), "--out", help="Output directory."),
-        fit: bool = typer.Option(True, "--fit/--no-fit", help="Fit the model to the cohort."),
+        paths: Annotated[list[Path], typer.Argument(
+            help="Session files, one or more per subject.")],
+        out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("out/group"),
+        fit: Annotated[bool, typer.Option(
+            "--fit/--no-fit", help="Fit the model to the cohort.")] = True,
     ) -> None:
         """Cohort statistics over sessions: paired tests vs a0, correlations, model comparison."""
         from analysis.report.group import write_group_report
@@ -181,8 +186,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command("demo")
     def demo_cmd(
-        out: Path = typer.Option(Path("out/demo"), "--out", help="Output directory."),
-        subjects: int = typer.Option(8, "--subjects", min=2, help="Simulated subjects."),
+        out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("out/demo"),
+        subjects: Annotated[int, typer.Option("--subjects", min=2, help="Simulated subjects.")] = 8,
     ) -> None:
         """Simulate a cohort through protocols/demo.toml, analyse each session and the group."""
         from analysis.demo import DemoError, run_demo

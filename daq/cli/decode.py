@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -28,14 +29,14 @@ def decode_file(path: Path, gyro_full_scale_dps: float) -> tuple[Frames, Decoder
 
 
 def decode(
-    file: Path = typer.Argument(..., help="Raw capture: the bytes a sensor sent, as recorded."),
-    out: Path | None = typer.Option(
-        None, "--out", "-o", help="Write the frame table to FILE.csv or FILE.parquet."
-    ),
-    stats: bool = typer.Option(False, "--stats", help="Print decoder counters as one JSON object."),
-    gyro_fs: float = typer.Option(
-        GYRO_FULL_SCALE_DPS_DEFAULT, "--gyro-fs", help="Gyro full scale, deg/s (2000 or 4000)."
-    ),
+    file: Annotated[Path, typer.Argument(
+        help="Raw capture: the bytes a sensor sent, as recorded.")],
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Write the frame table to FILE.csv or FILE.parquet.")] = None,
+    stats: Annotated[bool, typer.Option(
+        "--stats", help="Print decoder counters as one JSON object.")] = False,
+    gyro_fs: Annotated[float, typer.Option(
+        "--gyro-fs", help="Gyro full scale, deg/s (2000 or 4000).")] = GYRO_FULL_SCALE_DPS_DEFAULT,
 ) -> None:
     """Decode a raw WIT capture: one row per valid frame, values in physical units.
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -67,8 +68,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("ports")
     def ports(
-        ble: bool = typer.Option(False, "--ble", help="Also scan for Bluetooth LE devices."),
-        scan_s: float = typer.Option(5.0, help="BLE scan time, s."),
+        ble: Annotated[bool, typer.Option(
+            "--ble", help="Also scan for Bluetooth LE devices.")] = False,
+        scan_s: Annotated[float, typer.Option(help="BLE scan time, s.")] = 5.0,
     ) -> None:
         """List serial ports (stable /dev/serial/by-id names first) and, with --ble, BLE devices."""
         from pathlib import Path
@@ -105,9 +107,10 @@ def register(app: typer.Typer) -> None:
 
     @app.command("probe")
     def probe_cmd(
-        url: str = typer.Argument(..., help="serial:///dev/ttyUSB0, ble://ADDR, sim://seat"),
-        seconds: float = typer.Option(3.0, help="How long to measure the delivered rate, s."),
-        fast: bool = typer.Option(False, help="Simulated clock (for sim:// and tests)."),
+        url: Annotated[str, typer.Argument(help="serial:///dev/ttyUSB0, ble://ADDR, sim://seat")],
+        seconds: Annotated[float, typer.Option(
+            help="How long to measure the delivered rate, s.")] = 3.0,
+        fast: Annotated[bool, typer.Option(help="Simulated clock (for sim:// and tests).")] = False,
     ) -> None:
         """Find baud and framing, read rate/bandwidth/version/device id, measure the rate."""
         from daq.cli.wiring import open_port
@@ -141,14 +144,15 @@ def register(app: typer.Typer) -> None:
 
     @app.command("config")
     def config_cmd(
-        url: str = typer.Argument(..., help="serial:///dev/ttyUSB0?baud=921600 or sim://seat"),
-        rate: float | None = typer.Option(None, help="Output rate, Hz (RRATE table)."),
-        baud: int | None = typer.Option(None, help="New baud rate."),
-        bandwidth: int | None = typer.Option(None, help="Filter bandwidth, Hz."),
-        content: str | None = typer.Option(
-            None, help="Content: names (acc,gyro,angle) or an RSW mask (0x0E)."),
-        calibrate: bool = typer.Option(False, help="Accelerometer calibration: hold still 5 s."),
-        fast: bool = typer.Option(False, help="Simulated clock (for sim:// and tests)."),
+        url: Annotated[str, typer.Argument(help="serial:///dev/ttyUSB0?baud=921600 or sim://seat")],
+        rate: Annotated[float | None, typer.Option(help="Output rate, Hz (RRATE table).")] = None,
+        baud: Annotated[int | None, typer.Option(help="New baud rate.")] = None,
+        bandwidth: Annotated[int | None, typer.Option(help="Filter bandwidth, Hz.")] = None,
+        content: Annotated[str | None, typer.Option(
+            help="Content: names (acc,gyro,angle) or an RSW mask (0x0E).")] = None,
+        calibrate: Annotated[bool, typer.Option(
+            help="Accelerometer calibration: hold still 5 s.")] = False,
+        fast: Annotated[bool, typer.Option(help="Simulated clock (for sim:// and tests).")] = False,
     ) -> None:
         """Write settings, save, and verify each by reading it back."""
         try:
@@ -200,9 +204,10 @@ def register(app: typer.Typer) -> None:
 
     @app.command("stream")
     def stream_cmd(
-        rig: str = typer.Argument("sim", help="Rig file (TOML), sim or sim:SEED."),
-        duration: float | None = typer.Option(None, help="Stop after this many seconds."),
-        fast: bool = typer.Option(False, help="Simulated clock, as fast as possible."),
+        rig: Annotated[str, typer.Argument(help="Rig file (TOML), sim or sim:SEED.")] = "sim",
+        duration: Annotated[float | None, typer.Option(
+            help="Stop after this many seconds.")] = None,
+        fast: Annotated[bool, typer.Option(help="Simulated clock, as fast as possible.")] = False,
         live_flag: LiveFlag = False,
         live_connect: LiveConnect = None,
         live_web: LiveWeb = False,

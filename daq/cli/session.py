@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import signal
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -168,8 +168,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def info(
-        file: Path = typer.Argument(..., help="session file (.mcap)"),
-        format: str = typer.Option("text", "--format", help="text or json"),
+        file: Annotated[Path, typer.Argument(help="session file (.mcap)")],
+        format: Annotated[str, typer.Option("--format", help="text or json")] = "text",
     ) -> None:
         """Summarise a session file: subject, protocol, sensors, trials, and what a damaged or
         cut file lost (every chunk is checked)."""
@@ -182,9 +182,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def recover(
-        damaged: Path = typer.Argument(..., help="damaged or cut session file"),
-        out: Path = typer.Option(..., "--out", help="where to write the complete file"),
-        force: bool = typer.Option(False, "--force", help="replace --out if it exists"),
+        damaged: Annotated[Path, typer.Argument(help="damaged or cut session file")],
+        out: Annotated[Path, typer.Option("--out", help="where to write the complete file")],
+        force: Annotated[bool, typer.Option("--force", help="replace --out if it exists")] = False,
     ) -> None:
         """Copy everything readable of a damaged session file into a complete one (checked
         against what was read before it is moved into place; the damaged file is kept)."""
@@ -220,11 +220,13 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def record(
-        rig: str = typer.Argument(..., help="rig TOML file, sim or sim:SEED"),
-        out: Path = typer.Option(..., "--out", help="session file to write (.mcap)"),
-        duration: float | None = typer.Option(None, "--duration", help="seconds; default: Ctrl-C"),
-        fast: bool = typer.Option(False, "--fast", help="simulated clock, as fast as possible"),
-        force: bool = typer.Option(False, "--force", help="replace --out if it exists"),
+        rig: Annotated[str, typer.Argument(help="rig TOML file, sim or sim:SEED")],
+        out: Annotated[Path, typer.Option("--out", help="session file to write (.mcap)")],
+        duration: Annotated[float | None, typer.Option(
+            "--duration", help="seconds; default: Ctrl-C")] = None,
+        fast: Annotated[bool, typer.Option(
+            "--fast", help="simulated clock, as fast as possible")] = False,
+        force: Annotated[bool, typer.Option("--force", help="replace --out if it exists")] = False,
     ) -> None:
         """Record a rig to a session file without a protocol."""
         from daq.rig import RigError, parse_rig_spec

@@ -5,7 +5,7 @@ from __future__ import annotations
 import signal
 import sys
 from types import FrameType
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
@@ -49,14 +49,17 @@ def register(app: typer.Typer) -> None:
 
     @app.command("sim-device")
     def sim_device(
-        placement: str = typer.Option("seat", help="Placement: " + ", ".join(PLACEMENTS)),
-        rate: float = typer.Option(1600.0, help="Output rate, Hz."),
-        baud: int = typer.Option(921600, help="Device baud rate."),
-        framing: str = typer.Option("standard", help="standard (11-byte) or packet (0x61)."),
-        rsw: str = typer.Option("0x0002", help="Content register RSW (0x0002: acc only)."),
-        frequency: float = typer.Option(3.0, help="Exciter frequency, Hz (0: at rest)."),
-        fault: list[str] = typer.Option([], help=FAULT_HELP),
-        seed: int = typer.Option(0, help="Seed of the simulated world."),
+        placement: Annotated[str, typer.Option(
+            help="Placement: " + ", ".join(PLACEMENTS))] = "seat",
+        rate: Annotated[float, typer.Option(help="Output rate, Hz.")] = 1600.0,
+        baud: Annotated[int, typer.Option(help="Device baud rate.")] = 921600,
+        framing: Annotated[str, typer.Option(
+            help="standard (11-byte) or packet (0x61).")] = "standard",
+        rsw: Annotated[str, typer.Option(
+            help="Content register RSW (0x0002: acc only).")] = "0x0002",
+        frequency: Annotated[float, typer.Option(help="Exciter frequency, Hz (0: at rest).")] = 3.0,
+        fault: Annotated[list[str] | None, typer.Option(help=FAULT_HELP)] = None,
+        seed: Annotated[int, typer.Option(help="Seed of the simulated world.")] = 0,
     ) -> None:
         """Behave like a WT9011G4K on a new pseudo-terminal; its path is the first line out.
 
@@ -72,7 +75,7 @@ def register(app: typer.Typer) -> None:
             raise fail("rate must be positive")
         try:
             rsw_value = int(rsw, 0)
-            faults = [parse_fault(f) for f in fault]
+            faults = [parse_fault(f) for f in fault or []]
             world = SimWorld(SystemClock(), rate_hz=max(rate, 1600.0), seed=seed)
             device = SimDevice(world, placement, rate_hz=rate, baud=baud, framing=framing,
                                rsw=rsw_value)
