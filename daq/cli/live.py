@@ -32,8 +32,7 @@ from numpy.typing import NDArray
 
 from daq.live import CurvesByPosture, Dashboard, Estimator, SinkSpec, open_sinks
 from daq.live.card import PlannedTrial, Progress
-from daq.live.dashboard import archive_recording
-from daq.live.sinks import LinkProbe, parse_grpc_url
+from daq.live.sinks import LinkProbe, archive_recording, parse_grpc_url
 
 LiveFlag = Annotated[bool, typer.Option(
     "--live", help="Spawn the Rerun viewer and stream the session to it.")]

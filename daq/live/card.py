@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from daq.events import EventKind
 from daq.live.blueprint import NAMES
-from daq.stream import PLACEMENTS, Health
+from daq.stream import PLACEMENTS, Event, Health
 
 
 @dataclass(frozen=True)
@@ -219,3 +220,23 @@ def health_table(health: Mapping[str, Health]) -> str:
     rows.append(f"expected {'/'.join(sorted(configured))} Hz" + (" · " if notes else "")
                 + " · ".join(notes))
     return "\n".join(rows)
+
+
+def card_for(card: CardState, progress: Progress, ev: Event) -> CardState:
+    """``card`` with the fields that change with the trial event ``ev``."""
+    extra = ev.extra or {}
+    dur = extra.get("duration_s")
+    attempt = extra.get("attempt")
+    nxt = None
+    if ev.kind == EventKind.REST:
+        upcoming = progress.upcoming(ev.trial_id)
+        nxt = upcoming[0] if upcoming else None
+    instruction = extra.get("instruction") if ev.kind == EventKind.PROMPT else card.instruction
+    return replace(
+        card, trial_id=ev.trial_id, posture=ev.posture,
+        frequency_hz=ev.frequency_hz, repeat=ev.repeat,
+        attempt=attempt if isinstance(attempt, int) else 1, phase=ev.kind,
+        phase_left_s=float(dur) if isinstance(dur, (int, float)) else None,
+        number=progress.number(ev.trial_id), total=progress.total,
+        instruction=str(instruction or ""), outcome=ev.outcome or "",
+        next_trial=nxt, next_number=progress.number(nxt.trial_id) if nxt else None)

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from daq.events import TRIAL_KINDS, EventKind, Outcome
 from daq.live import blueprint as bp
 from daq.live.blueprint import series_styles
-from daq.live.card import CardState, Progress, health_table, trial_card
+from daq.live.card import CardState, Progress, card_for, health_table, trial_card
 from daq.live.curves import CurvePlot, LivePoint, model_at
 from daq.live.hold import Estimator, PostureCurves, SensorState, hold_stht
 from daq.stream import Event, Health, SampleBatch, StreamItem
@@ -52,22 +52,12 @@ _PHASE_NAMES = {
 
 #: span of one acceleration chunk sent to the archive (the .rrd file), s
 ARCHIVE_BATCH_S = 10.0
-#: the archive's batcher flushes the other (~1 Hz) entities this often, s of wall time
-ARCHIVE_FLUSH_TICK_S = 20.0
 #: unchanged markdown (health table, trial card) is logged again after this long, s
 TEXT_REFRESH_S = 30.0
 #: a viewers' link that has taken nothing for this long is dropped, s
 STALL_S = 30.0
 #: how long closing waits for a stream to take what is left, s
 CLOSE_FLUSH_S = 5.0
-
-
-def archive_recording(application_id: str, recording_id: str | None = None) -> rr.RecordingStream:
-    """A recording stream for the archive (.rrd file): rows batched into few, large chunks."""
-    return rr.RecordingStream(
-        application_id, recording_id=recording_id,
-        batcher_config=rr.ChunkBatcherConfig(flush_tick=ARCHIVE_FLUSH_TICK_S),
-    )
 
 
 @dataclass
@@ -101,8 +91,8 @@ class DashboardStats:
 class Dashboard:
     """Bus subscriber logging a session to one or two ``rr.RecordingStream`` (sinks set).
 
-    ``recording`` streams to the viewers, ``archive`` (see ``archive_recording``) to an .rrd
-    file; either may be None, not both. Both get every entity shown (the archive also the
+    ``recording`` streams to the viewers, ``archive`` (``daq.live.sinks.archive_recording``)
+    to an .rrd file; either may be None, not both. Both get every entity shown (the archive also the
     health scalars that no panel plots); they differ in how the acceleration is batched and
     thinned. ``decimate_to_hz`` is the rate per sensor of the archive, Hz, ``viewer_hz`` that
     of the viewers; ``batch_s`` the span of one ``send_columns`` call to ``recording``, s, and
@@ -478,7 +468,7 @@ class Dashboard:
                     self._guard(self._add_to_curve, ev)
                 self._pending_hold = {}
             self._guard(self._log_phase, ev)
-            self._card = self._card_for(ev)
+            self._card = card_for(self._card, self.progress, ev)
             self._guard(self._log_card)
         elif ev.kind == EventKind.EXPOSURE:
             self._guard(self._log_exposure, ev)
@@ -490,26 +480,6 @@ class Dashboard:
         elif ev.kind == EventKind.SKIP and ev.trial_id and self._trial is not None \
                 and ev.trial_id != self._trial.trial_id:
             self.progress.finish(ev.trial_id)  # a trial skipped between trials
-
-    def _card_for(self, ev: Event) -> CardState:
-        """The card's fields that change with a trial event."""
-        extra = ev.extra or {}
-        dur = extra.get("duration_s")
-        attempt = extra.get("attempt")
-        nxt = None
-        if ev.kind == EventKind.REST:
-            upcoming = self.progress.upcoming(ev.trial_id)
-            nxt = upcoming[0] if upcoming else None
-        instruction = (extra.get("instruction") if ev.kind == EventKind.PROMPT
-                       else self._card.instruction)
-        return replace(
-            self._card, trial_id=ev.trial_id, posture=ev.posture,
-            frequency_hz=ev.frequency_hz, repeat=ev.repeat,
-            attempt=attempt if isinstance(attempt, int) else 1, phase=ev.kind,
-            phase_left_s=float(dur) if isinstance(dur, (int, float)) else None,
-            number=self.progress.number(ev.trial_id), total=self.progress.total,
-            instruction=str(instruction or ""), outcome=ev.outcome or "",
-            next_trial=nxt, next_number=self.progress.number(nxt.trial_id) if nxt else None)
 
     def _log_event(self, ev: Event) -> None:
         line = bp.event_line(ev, self._sec(ev.t_ns))

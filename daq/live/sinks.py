@@ -33,6 +33,17 @@ log = logging.getLogger(__name__)
 LOCALHOST = "127.0.0.1"
 _SCHEMES = ("rerun+http", "rerun+https", "rerun", "http", "https")
 
+#: the archive's batcher flushes the other (~1 Hz) entities this often, s of wall time
+ARCHIVE_FLUSH_TICK_S = 20.0
+
+
+def archive_recording(application_id: str, recording_id: str | None = None) -> rr.RecordingStream:
+    """A recording stream for the archive (.rrd file): rows batched into few, large chunks."""
+    return rr.RecordingStream(
+        application_id, recording_id=recording_id,
+        batcher_config=rr.ChunkBatcherConfig(flush_tick=ARCHIVE_FLUSH_TICK_S),
+    )
+
 
 @dataclass(frozen=True)
 class SinkSpec:

@@ -17,7 +17,7 @@ import rerun as rr
 
 from daq.cli.live import lockin_estimator
 from daq.live import Dashboard
-from daq.live.dashboard import archive_recording
+from daq.live.sinks import archive_recording
 from daq.stream import SampleBatch, StreamItem
 from tests.daq.test_live import SynthTrial, synth_stream
 

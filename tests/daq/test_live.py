@@ -20,7 +20,8 @@ from daq.cli.live import LiveOptions, lockin_estimator, open_dashboard
 from daq.live import Dashboard
 from daq.live.blueprint import NAMES
 from daq.live.card import PlannedTrial
-from daq.live.dashboard import ARCHIVE_BATCH_S, TEXT_REFRESH_S, archive_recording
+from daq.live.dashboard import ARCHIVE_BATCH_S, TEXT_REFRESH_S
+from daq.live.sinks import archive_recording
 from daq.stream import PLACEMENTS, Bus, Event, Health, SampleBatch, StreamItem
 
 G = 9.80665
@@ -574,8 +575,7 @@ def test_viewer_that_dies_mid_session_is_warned_once(tmp_path: Path) -> None:
 
 def test_viewer_that_dies_beside_an_archive_is_dropped_and_the_file_keeps_all(
         tmp_path: Path) -> None:
-    from daq.live.dashboard import archive_recording
-    from daq.live.sinks import SinkSpec, open_sinks
+    from daq.live.sinks import SinkSpec, archive_recording, open_sinks
 
     opened = open_sinks(SinkSpec(web=True, grpc_port=closed_port(), web_port=closed_port(),
                                  save_path=tmp_path / "a.rrd", memory_limit="64MiB"))

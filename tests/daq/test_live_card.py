@@ -24,8 +24,7 @@ from daq.cli.live import LiveOptions, open_dashboard
 from daq.live import Dashboard
 from daq.live.blueprint import COLORS, HEAD_PLACEMENTS, accel_range
 from daq.live.card import CardState, PlannedTrial, Progress, duration_text, trial_card
-from daq.live.dashboard import archive_recording
-from daq.live.sinks import LinkProbe
+from daq.live.sinks import LinkProbe, archive_recording
 from daq.stream import PLACEMENTS, Event, Health
 from tests.daq.test_live import MODEL, PLAN, TRIALS, Rrd, read_rrd, synth_stream
 
