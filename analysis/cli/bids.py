@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -76,23 +77,27 @@ def register(app: typer.Typer) -> None:
 
     @app.command("export-bids")
     def export_bids_cmd(
-        paths: list[Path] = typer.Argument(..., help="Session files (.mcap)."),
-        out: Path = typer.Option(..., "--out", help="New folder for the BIDS dataset."),
-        author: list[str] = typer.Option([], "--author",
-                                         help="An author of the dataset; repeat for each."),
-        institution: str | None = typer.Option(None, "--institution",
-                                               help="Institution in charge of the rig."),
-        address: str | None = typer.Option(None, "--institution-address"),
-        department: str | None = typer.Option(None, "--department"),
-        pseudonymize: bool = typer.Option(
-            False, "--pseudonymize", help="Subjects as sub-01, sub-02, ... (in the order of "
-            "their ids); the key is written beside the dataset, not in it."),
-        license_id: str = typer.Option("CC0", "--license", help="The dataset's licence."),
-        validate: bool = typer.Option(True, "--validate/--no-validate",
-                                      help="Run the official BIDS validator on the export."),
-        force: bool = typer.Option(False, "--force", help="Replace an earlier export."),
+        paths: Annotated[list[Path], typer.Argument(help="Session files (.mcap).")],
+        out: Annotated[Path, typer.Option("--out", help="New folder for the BIDS dataset.")],
+        author: Annotated[list[str] | None, typer.Option(
+            "--author", help="An author of the dataset; repeat for each.")] = None,
+        institution: Annotated[str | None, typer.Option(
+            "--institution", help="Institution in charge of the rig.")] = None,
+        address: Annotated[str | None, typer.Option(
+            "--institution-address", help="Its address.")] = None,
+        department: Annotated[str | None, typer.Option(
+            "--department", help="Its department.")] = None,
+        pseudonymize: Annotated[bool, typer.Option(
+            "--pseudonymize", help="Subjects as sub-01, sub-02, ... (in the order of their "
+            "ids); the key is written beside the dataset, not in it.")] = False,
+        license_id: Annotated[str, typer.Option(
+            "--license", help="The dataset's licence.")] = "CC0",
+        validate: Annotated[bool, typer.Option(
+            "--validate/--no-validate", help="Run the official BIDS validator on the export.")
+        ] = True,
+        force: Annotated[bool, typer.Option("--force", help="Replace an earlier export.")] = False,
     ) -> None:
         """Export sessions as a Motion-BIDS dataset (one tracking system per sensor, trials as
         events); participants.tsv holds pseudonymous ids and the optional subject facts only."""
-        run_export(paths, out, author, institution, address, department, pseudonymize,
+        run_export(paths, out, author or [], institution, address, department, pseudonymize,
                    license_id, validate, force)

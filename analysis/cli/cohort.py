@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
@@ -129,13 +129,17 @@ def register(app: typer.Typer) -> None:
 
     @app.command("group")
     def group_cmd(
-        paths: list[Path] = typer.Argument(..., help="Session files, one or more per subject."),
-        out: Path = typer.Option(Path("out/group"), "--out", help="Output directory."),
-        fit: bool = typer.Option(True, "--fit/--no-fit", help="Fit the model to the cohort."),
-        jobs: int | None = typer.Option(None, "--jobs", "-j", min=1, help=JOBS_HELP),
-        scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-        cache: Path | None = typer.Option(None, "--cache", help=CACHE_HELP),
-        no_cache: bool = typer.Option(False, "--no-cache", help="Analyse every session anew."),
+        paths: Annotated[list[Path], typer.Argument(
+            help="Session files, one or more per subject.")],
+        out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("out/group"),
+        fit: Annotated[bool, typer.Option(
+            "--fit/--no-fit", help="Fit the model to the cohort.")] = True,
+        jobs: Annotated[int | None, typer.Option("--jobs", "-j", min=1, help=JOBS_HELP)] = None,
+        scheduler: Annotated[str | None, typer.Option(
+            "--scheduler", help=SCHEDULER_HELP)] = None,
+        cache: Annotated[Path | None, typer.Option("--cache", help=CACHE_HELP)] = None,
+        no_cache: Annotated[bool, typer.Option(
+            "--no-cache", help="Analyse every session anew.")] = False,
     ) -> None:
         """Cohort statistics over sessions: paired tests vs a0, correlations, model comparison;
         every trial in one Parquet dataset (OUT/trials)."""
@@ -143,9 +147,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("demo")
     def demo_cmd(
-        out: Path = typer.Option(Path("out/demo"), "--out", help="Output directory."),
-        subjects: int = typer.Option(8, "--subjects", min=2, help="Simulated subjects."),
-        jobs: int | None = typer.Option(None, "--jobs", "-j", min=1, help=JOBS_HELP),
+        out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("out/demo"),
+        subjects: Annotated[int, typer.Option("--subjects", min=2, help="Simulated subjects.")] = 8,
+        jobs: Annotated[int | None, typer.Option("--jobs", "-j", min=1, help=JOBS_HELP)] = None,
     ) -> None:
         """Simulate a cohort through protocols/demo.toml, analyse each session and the group;
         recording and analysis run on the same workers."""

@@ -7,7 +7,7 @@ import math
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import pandas as pd
 import typer
@@ -136,13 +136,16 @@ def register(app: typer.Typer) -> None:
 
     @app.command("session")
     def session_cmd(
-        path: Path = typer.Argument(..., help="Session file (.mcap) written by `daq run`."),
-        out: Path | None = typer.Option(None, "--out", help="Output directory [out/<name>]."),
-        rerun: Path | None = typer.Option(None, "--rerun", help="Also export a Rerun .rrd."),
-        rerun_view: bool = typer.Option(False, "--rerun-view", help="Open it in the viewer."),
-        full_rate: bool = typer.Option(
-            False, "--full-rate", help="The .rrd with every channel at the sensors' rate "
-            "(tens of times larger; by default the vertical acceleration at 100 Hz)."),
+        path: Annotated[Path, typer.Argument(help="Session file (.mcap) written by `daq run`.")],
+        out: Annotated[Path | None, typer.Option(
+            "--out", help="Output directory [out/<name>].")] = None,
+        rerun: Annotated[Path | None, typer.Option(
+            "--rerun", help="Also export a Rerun .rrd.")] = None,
+        rerun_view: Annotated[bool, typer.Option(
+            "--rerun-view", help="Open it in the viewer.")] = False,
+        full_rate: Annotated[bool, typer.Option(
+            "--full-rate", help="The .rrd with every channel at the sensors' rate "
+            "(tens of times larger; by default the vertical acceleration at 100 Hz).")] = False,
     ) -> None:
         """Analyse one session: STHT per trial and posture, report in DIR."""
         run_session(path, out, rerun, rerun_view, full_rate)
