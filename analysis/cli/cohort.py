@@ -79,7 +79,14 @@ def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, schedul
     from analysis.cli.session import print_frame, writing
     from analysis.cohort.cache import SessionCache
     from analysis.cohort.dataset import write_trials_dataset
-    from analysis.cohort.executor import ExecutorError, default_jobs, executor
+    from analysis.cohort.executor import (
+        ExecutorError,
+        available_memory_bytes,
+        default_jobs,
+        executor,
+        fit_jobs,
+        worker_memory_bytes,
+    )
     from analysis.cohort.run import analyze_sessions
     from analysis.report.group import write_group_report
     from analysis.statistics import GroupError, analyze_group
@@ -92,11 +99,17 @@ def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, schedul
                        "file once")
         seen[p.resolve()] = p
     check_out_dir(out)
+    n_jobs = jobs or default_jobs()
+    if not scheduler:  # bound the local workers' memory by what the machine has
+        largest = max((p.stat().st_size for p in paths if p.is_file()), default=0)
+        n_jobs, why = fit_jobs(n_jobs, worker_memory_bytes(largest), available_memory_bytes())
+        if why:
+            warn(why)
     store = SessionCache(cache)
     progress = SessionProgress(len(paths), "analysing")
     t0 = time.monotonic()
     try:
-        with executor(jobs, scheduler) as ex:
+        with executor(n_jobs, scheduler) as ex:
             run = analyze_sessions([str(p) for p in paths], ex, store, progress)
         g = analyze_group(run.analyses, fit_model=fit)
     except (AnalysisError, GroupError, ExecutorError) as exc:
@@ -117,8 +130,7 @@ def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, schedul
                            f"(protocol {g.protocol or '?'})")
     typer.echo("mean peak, red. = the mean of the subjects' peaks and of their reductions vs "
                "a0, with 95 % CI; P: Wilcoxon, paired t")
-    on = f"Dask cluster {scheduler}" if scheduler else \
-        f"{jobs or default_jobs()} worker(s)"
+    on = f"Dask cluster {scheduler}" if scheduler else f"{n_jobs} worker(s)"
     typer.echo(run_summary(run, on, store) + f"; total {time.monotonic() - t0:.1f} s")
     typer.echo(f"trials of every session (Parquet, by subject): {dataset}")
     typer.echo(f"report: {rep.html}")

@@ -31,6 +31,40 @@ class ExecutorError(Exception):
     """The executor cannot be set up (the message says why, for the operator)."""
 
 
+#: A worker's peak resident memory for a session file of S bytes, about BASE + PER_BYTE x S:
+#: fitted to two measured points (a 33 MB demo session: ~300 MiB; the 486 MB full study:
+#: 1115 MiB), rounded up.
+WORKER_BASE_BYTES = 300 * 2**20
+WORKER_PER_FILE_BYTE = 1.8
+
+
+def worker_memory_bytes(largest_file_bytes: int) -> int:
+    """The memory one local worker needs for the largest session of a cohort (estimate)."""
+    return int(WORKER_BASE_BYTES + WORKER_PER_FILE_BYTE * largest_file_bytes)
+
+
+def available_memory_bytes() -> int | None:
+    """The memory the system can give without swapping (Linux ``MemAvailable``), or None."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def fit_jobs(jobs: int, per_worker: int, available: int | None) -> tuple[int, str]:
+    """At most as many workers as the memory holds (at least one); and why, when fewer."""
+    if available is None or jobs <= 1 or jobs * per_worker <= available:
+        return jobs, ""
+    n = max(1, available // per_worker)
+    return n, (f"{jobs} workers would need about {jobs * per_worker / 2**30:.1f} GiB "
+               f"({per_worker / 2**30:.1f} GiB each for these sessions) and "
+               f"{available / 2**30:.1f} GiB is available: running {n}")
+
+
 def default_jobs() -> int:
     """The cores this process may run on."""
     try:
