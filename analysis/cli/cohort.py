@@ -75,8 +75,7 @@ def run_summary(run: Any, jobs_text: str, cache: Any) -> str:
 def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, scheduler: str | None,
               cache: Path | None) -> None:
     """The body of ``analyze group``."""
-    from analysis.cli.session import _warn as warn
-    from analysis.cli.session import print_frame, writing
+    from analysis.cli.session import print_frame, warn, writing
     from analysis.cohort.cache import SessionCache
     from analysis.cohort.dataset import write_trials_dataset
     from analysis.cohort.executor import (

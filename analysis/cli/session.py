@@ -38,7 +38,8 @@ def writing(out: Path) -> Iterator[Path]:
                    "written", code=1) from None
 
 
-def _warn(msg: str) -> None:
+def warn(msg: str) -> None:
+    """One warning on stderr, wrapped for an 80-column terminal."""
     typer.echo(textwrap.fill(f"warning: {msg}", 80, subsequent_indent="  "), err=True)
 
 
@@ -92,7 +93,7 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
         rep = write_session_report(an, tmp)
     rep.html = relocate(rep.html, tmp, out_dir)
     for w in an.warnings:
-        _warn(w)
+        warn(w)
     s = rep.summary["trials"]
     print_frame(rep.table, f"Subject {an.subject}, protocol {an.protocol or '?'}: "
                            "head STHT peak per posture")
@@ -126,7 +127,7 @@ def _rerun(path: Path, an: SessionAnalysis, rerun: Path | None, view: bool,
         try:
             rerun_export.open_viewer(target)
         except OSError as exc:
-            _warn(f"could not open the Rerun viewer ({exc}); open {target} with `rerun`")
+            warn(f"could not open the Rerun viewer ({exc}); open {target} with `rerun`")
             return
         typer.echo("opened in the Rerun viewer (bound to 127.0.0.1)")
 
