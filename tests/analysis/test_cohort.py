@@ -4,11 +4,13 @@ corrupt entry; the trials dataset reads back as the per-session tables."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +55,18 @@ def serial(cohort: list[str]) -> GroupAnalysis:
     return analyze_group(cohort, fit_model=False)
 
 
+@contextlib.contextmanager
+def local_cluster() -> Iterator[Any]:
+    """Two Dask worker processes, every socket on 127.0.0.1 (forkserver: a fast start)."""
+    distributed = pytest.importorskip("distributed")
+    dask = pytest.importorskip("dask")
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                     host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                     memory_limit="2GiB", silence_logs=logging.ERROR) as cluster:
+        yield cluster
+
+
 def _assert_same_statistics(a: GroupAnalysis, b: GroupAnalysis) -> None:
     for name in ("curves", "subject_peaks", "tests", "per_frequency", "model"):
         pd.testing.assert_frame_equal(getattr(a, name), getattr(b, name), check_exact=True)
@@ -82,12 +96,7 @@ def test_two_local_workers_give_the_serial_statistics_exactly(
 
 def test_dask_local_cluster_gives_the_serial_statistics_exactly(
         cohort: list[str], serial: GroupAnalysis) -> None:
-    distributed = pytest.importorskip("distributed")
-    dask = pytest.importorskip("dask")
-    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), \
-            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                     host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                     memory_limit="1GiB", silence_logs=logging.ERROR) as cluster:
+    with local_cluster() as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         with executor(scheduler=cluster.scheduler_address) as ex:
             run = analyze_sessions(cohort, ex, SessionCache(None))
@@ -257,7 +266,6 @@ def test_cohort_modules_import_no_heavy_library() -> None:
 @pytest.mark.slow
 def test_demo_cohort_same_statistics_serial_local_and_dask(tmp_path: Path) -> None:
     """Three subjects of the demo protocol, recorded through the executor as the demo does."""
-    distributed = pytest.importorskip("distributed")
     from analysis.demo import record_cohort
 
     with executor(jobs=2) as ex:
@@ -265,10 +273,7 @@ def test_demo_cohort_same_statistics_serial_local_and_dask(tmp_path: Path) -> No
         local = analyze_sessions(paths, ex, SessionCache(None)).analyses
     serial = analyze_group(paths)
     _assert_same_statistics(analyze_group(local), serial)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                  memory_limit="2GiB", silence_logs=logging.ERROR) as cluster, \
-            executor(scheduler=cluster.scheduler_address) as ex:
+    with local_cluster() as cluster, executor(scheduler=cluster.scheduler_address) as ex:
         remote = analyze_sessions(paths, ex, SessionCache(None)).analyses
     _assert_same_statistics(analyze_group(remote), serial)
 
