@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,14 +82,37 @@ def iso_utc(t: dt.datetime) -> str:
     return t.astimezone(dt.UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")
 
 
-def start_wall(meta: dict[str, dict[str, str]]) -> dt.datetime:
-    """When the session started (wall clock, UTC)."""
+def start_wall(meta: dict[str, dict[str, str]]) -> dt.datetime | None:
+    """When the session started (wall clock, UTC); None when the file does not say."""
     text = meta.get("session", {}).get("start_wall_time", "")
     try:
         t = dt.datetime.fromisoformat(text)
     except ValueError:
-        return dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+        return None
     return t if t.tzinfo else t.replace(tzinfo=dt.UTC)
+
+
+def acq_time(meta: dict[str, dict[str, str]], offset_ns: int = 0) -> str:
+    """The session's start plus ``offset_ns`` as a BIDS acq_time (``n/a`` when unknown)."""
+    start = start_wall(meta)
+    return "n/a" if start is None else iso_utc(start + dt.timedelta(microseconds=offset_ns // 1000))
+
+
+#: BIDS motion TSV bytes per session file byte, measured on demo sessions (185 MB of TSV
+#: from a 33 MB file at 1.6 kHz, 24 MB from the 14 MB one at 200 Hz), rounded up.
+TSV_PER_FILE_BYTE = 6.0
+
+
+def check_space(paths: Sequence[Path], out: Path) -> None:
+    """Refuse before writing anything when the export would not fit on ``out``'s disk."""
+    need = TSV_PER_FILE_BYTE * sum(p.stat().st_size for p in paths if p.is_file())
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if need > free:
+        raise layout.BidsError(f"the export needs about {need / 1e9:.1f} GB (BIDS motion data "
+                               f"are plain text) and {probe} has {free / 1e9:.1f} GB free")
 
 
 @dataclass
@@ -186,7 +210,7 @@ def export_session(s: Any, root: Path, sub: str, ses: str, task: str,
         write_tsv(mdir / f"{base}_events.tsv", list(layout.EVENT_COLUMNS), _events(trials, t0))
         write_json(mdir / f"{base}_events.json", layout.events_json(levels, software))
         scans.append([f"motion/{base}_motion.tsv",
-                      iso_utc(start_wall(meta) + dt.timedelta(microseconds=t0 // 1000))])
+                      acq_time(meta, t0)])
         del table
     if not scans:
         raise layout.BidsError(f"{s.path}: no sensor samples to export")
@@ -228,6 +252,7 @@ def export_dataset(paths: Sequence[Path], out: Path, *, authors: Sequence[str] =
     """Export the session files ``paths`` into the (new, empty) folder ``out``."""
     from daq.session import SessionFileError, open_session
 
+    check_space(paths, out)
     opened = []
     for p in paths:
         try:
@@ -244,14 +269,14 @@ def export_dataset(paths: Sequence[Path], out: Path, *, authors: Sequence[str] =
         by_subject.setdefault(sid, []).append(s)
     for sid, group in sorted(by_subject.items()):
         sub = labels[sid]
-        group.sort(key=lambda s: (start_wall(s.metadata), s.path))
+        group.sort(key=lambda s: (acq_time(s.metadata), s.path))
         rows = []
         for k, s in enumerate(group, start=1):
             meta = s.metadata
             task = layout.label(meta.get("protocol", {}).get("name") or "record", "protocol")
             result.motion_bytes += export_session(s, out, sub, str(k), task,
                                                   institution or Institution())
-            rows.append([f"ses-{k}", iso_utc(start_wall(meta)),
+            rows.append([f"ses-{k}", acq_time(meta),
                          meta.get("session", {}).get("session_id", "n/a")])
             facts = {**meta.get("subject", {})}
             row = participants.setdefault(sub, [f"sub-{sub}", *(

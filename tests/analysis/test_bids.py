@@ -185,3 +185,18 @@ def test_pseudonymize_writes_the_key_outside(tmp_path: Path, export: tuple[Path,
     res = CliRunner().invoke(app, ["export-bids", str(gap), "--out", str(out), "--no-validate"])
     assert res.exit_code == 2
     assert "not empty" in res.output
+
+
+def test_an_export_that_would_not_fit_is_refused_before_writing(
+        tmp_path: Path, export: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    import shutil as sh
+
+    _, gap = export
+    real = sh.disk_usage
+    monkeypatch.setattr(sh, "disk_usage", lambda p: real(p)._replace(free=1000))
+    out = tmp_path / "new" / "ds"
+    res = CliRunner().invoke(app, ["export-bids", str(gap), "--out", str(out), "--no-validate"])
+    assert res.exit_code == 2
+    assert "GB free" in res.output
+    assert not out.exists()
+    assert not out.with_name("ds.partial").exists()
