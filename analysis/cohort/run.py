@@ -14,11 +14,19 @@ import os
 import socket
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, Future, as_completed, wait
+from concurrent.futures import (
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+    as_completed,
+    wait,
+)
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from analysis.cohort.cache import SessionCache, file_digest
+from analysis.cohort.executor import SerialExecutor, default_jobs
 
 
 @dataclass
@@ -65,6 +73,19 @@ def _raise_first_failure(pending: dict[Future[Any], int]) -> None:
     raise exc
 
 
+def _digests(paths: Sequence[str], cache: SessionCache) -> list[str]:
+    """Each file's content hash ("" without a cache, or for what is not a file), hashed on
+    as many threads as there are cores (hashlib releases the GIL)."""
+    if cache.root is None:
+        return [""] * len(paths)
+
+    def one(p: str) -> str:
+        return file_digest(p) if os.path.isfile(p) else ""
+
+    with ThreadPoolExecutor(max_workers=default_jobs()) as pool:
+        return list(pool.map(one, paths))
+
+
 #: progress(path, analysis, from_cache) after each session
 Progress = Callable[[str, Any, bool], None]
 
@@ -80,20 +101,21 @@ def analyze_sessions(paths: Sequence[str], ex: Executor, cache: SessionCache,
     out: list[Any] = [None] * len(paths)
     run = CohortRun(out)
     keys: dict[int, tuple[str, str]] = {}
-    pending: dict[Future[tuple[Any, int]], int] = {}
-    for i, p in enumerate(paths):
-        content = file_digest(p) if cache.root is not None and os.path.isfile(p) else ""
+    for i, (p, content) in enumerate(zip(paths, _digests(paths, cache), strict=True)):
         key = cache.key(content) if content else ""
         hit = cache.get(key) if key else None
-        if hit is not None:
-            # the same content under another name: the analysis names the file given now
-            out[i] = replace(hit, sources=[p])
-            run.cached += 1
-            if progress:
-                progress(p, out[i], True)
+        if hit is None:
+            keys[i] = (key, content)
             continue
-        keys[i] = (key, content)
-        pending[ex.submit(analyze_task, p)] = i
+        # the same content under another name: the analysis names the file given now
+        out[i] = replace(hit, sources=[p])
+        run.cached += 1
+        if progress:
+            progress(p, out[i], True)
+    if len(keys) == 1 and isinstance(ex, ProcessPoolExecutor):
+        ex = SerialExecutor()  # one session to analyse: not worth starting a worker
+    pending: dict[Future[tuple[Any, int]], int] = {ex.submit(analyze_task, paths[i]): i
+                                                   for i in keys}
     try:
         for fut in as_completed(pending):
             i = pending[fut]
