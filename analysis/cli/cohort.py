@@ -65,8 +65,10 @@ def run_summary(run: Any, jobs_text: str, cache: Any) -> str:
         parts.append(f"{run.corrupt} corrupt cache entr{'y' if run.corrupt == 1 else 'ies'} "
                      "recomputed")
     if run.computed:
-        parts.append(f"worker peak memory {run.worker_peak_rss / 2**20:.0f} MiB")
-    text = ", ".join(parts) + f"; {jobs_text}; {run.seconds:.1f} s"
+        parts.append(f"{'peak' if run.inline else 'worker peak'} memory "
+                     f"{run.worker_peak_rss / 2**20:.0f} MiB")
+    where = "in this process" if run.inline else jobs_text
+    text = ", ".join(parts) + f"; {where}; {run.seconds:.1f} s"
     if cache.root is not None:
         text += f"; cache {cache.root} ({cache.size_bytes() / 1e6:.1f} MB)"
     return text

@@ -38,6 +38,7 @@ class CohortRun:
     cached: int = 0  #: sessions taken from the cache
     corrupt: int = 0  #: cache entries found corrupt (and recomputed)
     worker_peak_rss: int = 0  #: bytes, the largest peak resident memory of a worker
+    inline: bool = False  #: analysed in this process (a single session to analyse)
     seconds: float = 0.0
     warnings: list[str] = field(default_factory=list)
 
@@ -114,6 +115,7 @@ def analyze_sessions(paths: Sequence[str], ex: Executor, cache: SessionCache,
             progress(p, out[i], True)
     if len(keys) == 1 and isinstance(ex, ProcessPoolExecutor):
         ex = SerialExecutor()  # one session to analyse: not worth starting a worker
+        run.inline = True
     pending: dict[Future[tuple[Any, int]], int] = {ex.submit(analyze_task, paths[i]): i
                                                    for i in keys}
     try:
