@@ -8,6 +8,7 @@ scipy, pyarrow, Dask) is imported inside the commands.
 from __future__ import annotations
 
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -132,7 +133,8 @@ def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, schedul
     typer.echo("mean peak, red. = the mean of the subjects' peaks and of their reductions vs "
                "a0, with 95 % CI; P: Wilcoxon, paired t")
     on = f"Dask cluster {scheduler}" if scheduler else f"{n_jobs} worker(s)"
-    typer.echo(run_summary(run, on, store) + f"; total {time.monotonic() - t0:.1f} s")
+    typer.echo(textwrap.fill(run_summary(run, on, store) + f"; total {time.monotonic() - t0:.1f} s",
+                             80, subsequent_indent="  "))
     typer.echo(f"trials of every session (Parquet, by subject): {dataset}")
     typer.echo(f"report: {rep.html}")
 

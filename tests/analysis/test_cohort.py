@@ -115,6 +115,11 @@ def test_an_unreachable_scheduler_is_one_clear_error(tmp_path: Path, cohort: lis
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in res.output
 
 
+def _text(output: str) -> str:
+    """The output with its line breaks (80-column wrapping) as spaces."""
+    return " ".join(output.split())
+
+
 def _run(paths: list[str], cache: SessionCache) -> Any:
     return analyze_sessions(paths, SerialExecutor(), cache)
 
@@ -159,7 +164,7 @@ def test_a_changed_setting_or_version_invalidates(tmp_path: Path, cohort: list[s
     res = CliRunner().invoke(app, ["group", *cohort[:2], "--fit", "--jobs", "1", "--out",
                                    str(out), "--cache", str(root)])
     assert res.exit_code == 0, res.output
-    assert "0 session(s) analysed, 2 from the cache" in res.output
+    assert "0 session(s) analysed, 2 from the cache" in _text(res.output)
 
 
 @pytest.mark.parametrize("damage", ["flip_payload", "truncate", "garbage", "other_key"])
@@ -243,15 +248,15 @@ def test_group_command_in_parallel_writes_report_dataset_and_cache(tmp_path: Pat
     res = CliRunner().invoke(app, ["group", *cohort, "--no-fit", "--jobs", "2", "--out",
                                    str(out)])
     assert res.exit_code == 0, res.output
-    assert f"{len(cohort)} session(s) analysed, 0 from the cache" in res.output
-    assert "2 worker(s)" in res.output
-    assert "worker peak memory" in res.output
+    assert f"{len(cohort)} session(s) analysed, 0 from the cache" in _text(res.output)
+    assert "2 worker(s)" in _text(res.output)
+    assert "worker peak memory" in _text(res.output)
     assert (out / "group_report.html").exists()
     assert len(pd.read_parquet(out / "trials")) == 5 * 3 * len(FACTOR)
     assert list((tmp_path / ".analysis-cache").glob("*/*.pkl"))  # beside the output
     res = CliRunner().invoke(app, ["group", *cohort, "--no-fit", "--jobs", "2", "--out",
                                    str(out)])
-    assert f"0 session(s) analysed, {len(cohort)} from the cache" in res.output
+    assert f"0 session(s) analysed, {len(cohort)} from the cache" in _text(res.output)
 
 
 def test_cohort_modules_import_no_heavy_library() -> None:
