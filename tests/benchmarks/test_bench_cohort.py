@@ -10,11 +10,17 @@ run (the machine may be shared: each command's load is printed beside it).
   ``--jobs 2``, both ``--no-cache``. Target >= 1.8x.
 - The cache: ``analyze group --jobs 2`` with an empty cache, then again after adding a 25th
   subject. Target: the re-run <= 1/10 of the first run.
+
+Before the 2-against-1 figures it prints the CPU this terminal session gets now for one busy
+process and for two: Linux gives each session its share (autogroup scheduling), so on a
+machine shared with other sessions, two workers may get no more CPU than one, and the ratio
+says so beside the figure.
 """
 
 from __future__ import annotations
 
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -32,6 +38,30 @@ RERUN_TARGET = 0.10
 ANALYZE = [sys.executable, "-m", "analysis"]
 
 
+BURN = "import time\nt = time.monotonic()\nwhile time.monotonic() - t < 4: pass"
+
+
+def _cores_for(n: int) -> float:
+    """The cores ``n`` busy processes get together here (CPU seconds over wall seconds)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.monotonic()
+    procs = [subprocess.Popen([sys.executable, "-c", BURN]) for _ in range(n)]
+    for p in procs:
+        p.wait()
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return cpu / (time.monotonic() - t0)
+
+
+def _share() -> None:
+    """What two workers can gain on this machine now: the kernel gives each terminal session
+    its share of the CPU (autogroup), so while others are busy, two processes of ours may get
+    no more than one."""
+    one, two = _cores_for(1), _cores_for(2)
+    print(f"  CPU share of this session now: one busy process {one:.2f} cores, two "
+          f"{two:.2f} cores together: 2 workers can gain at most {two / one:.2f}x")
+
+
 def _timed(cmd: list[str]) -> float:
     load = os.getloadavg()[0]
     t0 = time.monotonic()
@@ -39,7 +69,7 @@ def _timed(cmd: list[str]) -> float:
     dt = time.monotonic() - t0
     assert proc.returncode == 0, proc.stderr[-2000:]
     last = [ln for ln in proc.stdout.splitlines() if "session(s) analysed" in ln]
-    print(f"  {dt:7.1f} s  (load {load:.1f} at start)  {' '.join(cmd[3:6])} ..."
+    print(f"  {dt:7.1f} s  (load {load:.1f} at start)  {' '.join(cmd[3:5])} ..."
           + (f"\n           {last[0]}" if last else ""))
     return dt
 
@@ -60,6 +90,7 @@ def _record(seeds: range) -> list[Path]:
 def test_demo_two_workers_against_one() -> None:
     out = BENCH / "demo"
     print("\nanalyze demo, 8 simulated subjects (record, analyse, reports, group):")
+    _share()
     times = {}
     for jobs in (1, 2):
         shutil.rmtree(out, ignore_errors=True)
@@ -76,6 +107,7 @@ def cohort() -> list[Path]:
 def test_group_two_workers_against_one(cohort: list[Path]) -> None:
     out = BENCH / "group24"
     print(f"\nanalyze group, {SUBJECTS} simulated subjects, demo protocol, --no-cache:")
+    _share()
     times = {jobs: _timed([*ANALYZE, "group", *map(str, cohort), "--no-fit", "--no-cache",
                            "--jobs", str(jobs), "--out", str(out)]) for jobs in (1, 2)}
     ratio = times[1] / times[2]
