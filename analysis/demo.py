@@ -13,7 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor
+from concurrent.futures import BrokenExecutor, Executor
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +59,7 @@ def run_demo(out: Path, subjects: int, *, echo: Callable[[str], None] = print,
     report pages (per subject and the group's)."""
     from analysis.cohort.cache import SessionCache
     from analysis.cohort.dataset import write_trials_dataset
-    from analysis.cohort.executor import default_jobs, executor
+    from analysis.cohort.executor import ExecutorError, default_jobs, executor
     from analysis.cohort.run import analyze_sessions
     from analysis.report.group import write_group_report
     from analysis.statistics import analyze_group
@@ -71,20 +71,22 @@ def run_demo(out: Path, subjects: int, *, echo: Callable[[str], None] = print,
     sessions.mkdir(parents=True, exist_ok=True)
     seeds = list(range(1, subjects + 1))
     reports: dict[str, Path] = {}
-    with executor(n_jobs) as ex:
-        echo(f"recording {subjects} simulated subjects (protocols/demo.toml, --fast) on "
-             f"{n_jobs} worker(s) ...")
-        paths = record_cohort(ex, seeds, sessions)
-        echo(f"  recorded in {time.monotonic() - t0:.0f} s")
-        try:
+    try:
+        with executor(n_jobs) as ex:
+            echo(f"recording {subjects} simulated subjects (protocols/demo.toml, --fast) on "
+                 f"{n_jobs} worker(s) ...")
+            paths = record_cohort(ex, seeds, sessions)
+            echo(f"  recorded in {time.monotonic() - t0:.0f} s")
             run = analyze_sessions([str(p) for p in paths], ex, SessionCache(cache),
                                    lambda p, an, c: echo(f"  analysed {Path(p).name}"))
-        except AnalysisError as exc:
-            raise DemoError(str(exc)) from None
-        pages = [ex.submit(report_task, an, out / Path(p).stem)
-                 for p, an in zip(paths, run.analyses, strict=True)]
-        for p, page in zip(paths, pages, strict=True):
-            reports[p.stem] = page.result()
+            pages = [ex.submit(report_task, an, out / Path(p).stem)
+                     for p, an in zip(paths, run.analyses, strict=True)]
+            for p, page in zip(paths, pages, strict=True):
+                reports[p.stem] = page.result()
+    except (AnalysisError, ExecutorError) as exc:
+        raise DemoError(str(exc)) from None
+    except BrokenExecutor:
+        raise DemoError("a worker process died (out of memory? try --jobs 1)") from None
     g = analyze_group(run.analyses)  # each session is analysed once
     links = {s: os.path.relpath(h, out / "group") for s, h in reports.items()}
     grep = write_group_report(g, out / "group", session_links=links)

@@ -1,5 +1,5 @@
 """A cohort's sessions analysed on an executor, through the cache: each session file is one
-task (a path in, a ``SessionAnalysis`` of ~30 kB out), so the same task runs in this process,
+task (a path in, a ``SessionAnalysis`` of ~50 kB out), so the same task runs in this process,
 on local workers or on a Dask cluster, and gives the same numbers on each.
 
 A worker holds one session at a time, and of it one placement's samples at a time (see
@@ -15,6 +15,7 @@ import socket
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import (
+    BrokenExecutor,
     Executor,
     Future,
     ProcessPoolExecutor,
@@ -26,7 +27,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from analysis.cohort.cache import SessionCache, file_digest
-from analysis.cohort.executor import SerialExecutor, default_jobs
+from analysis.cohort.executor import ExecutorError, SerialExecutor, default_jobs
 
 
 @dataclass
@@ -61,7 +62,7 @@ def analyze_task(path: str) -> tuple[Any, int]:
     return analyze_session(path), peak_rss_bytes()
 
 
-def _raise_first_failure(pending: dict[Future[Any], int]) -> None:
+def _raise_first_failure(pending: dict[Future[Any], int], paths: Sequence[str]) -> None:
     """Cancel what is queued, wait for what runs, and raise the error of the first file (in
     the order given) that failed: the message does not depend on which worker was faster."""
     for fut in pending:
@@ -69,8 +70,12 @@ def _raise_first_failure(pending: dict[Future[Any], int]) -> None:
     wait([f for f in pending if not f.cancelled()])
     failed = sorted((i, f) for f, i in pending.items()
                     if not f.cancelled() and f.exception() is not None)
-    exc = failed[0][1].exception()
+    i, fut = failed[0]
+    exc = fut.exception()
     assert exc is not None
+    if isinstance(exc, BrokenExecutor) or type(exc).__name__ == "KilledWorker":  # Dask's
+        raise ExecutorError(f"a worker process died while analysing {paths[i]} (out of "
+                            "memory? try fewer --jobs)") from None
     raise exc
 
 
@@ -122,7 +127,7 @@ def analyze_sessions(paths: Sequence[str], ex: Executor, cache: SessionCache,
         for fut in as_completed(pending):
             i = pending[fut]
             if fut.exception() is not None:
-                _raise_first_failure(pending)
+                _raise_first_failure(pending, paths)
             an, rss = fut.result()
             out[i] = an
             run.computed += 1

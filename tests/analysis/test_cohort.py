@@ -304,3 +304,19 @@ def test_local_workers_are_as_many_as_the_memory_holds() -> None:
     assert "running 2" in why
     assert fit_jobs(4, full_study, 2**20)[0] == 1  # never fewer than one
     assert fit_jobs(2, full_study, None) == (2, "")  # unknown: as asked
+
+
+def test_a_worker_that_dies_is_one_clear_error(cohort: list[str]) -> None:
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from analysis.cohort.executor import ExecutorError
+
+    class Dying(SerialExecutor):
+        def submit(self, fn, /, *args, **kwargs):  # type: ignore[no-untyped-def]
+            fut: Future[Any] = Future()
+            fut.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+            return fut
+
+    with pytest.raises(ExecutorError, match=r"worker process died while analysing .*S1\.mcap"):
+        analyze_sessions(cohort[:2], Dying(), SessionCache(None))
