@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from daq.sim import faults as rig_faults
 from daq.sim.world import DEFAULT_BANDWIDTH_HZ, InjectedFault, SimWorld
 from daq.stream import PLACEMENTS
 from daq.wit import commands as cmd
@@ -214,7 +215,8 @@ class SimDevice:
             return
         lat = round((LATENCY_S + self.bytes_per_tick() * BITS_PER_BYTE / self.settings.baud)
                     * 1e9)
-        limit = now_ns - lat
+        faults = self.world.faults_at(self.placement)
+        limit = now_ns - lat - int(rig_faults.extra_latency_ns(faults, now_ns))
         while True:
             if self._ahead is None:
                 k_avail = self.world.index_at(self.placement, limit) - self._seg_k0
@@ -235,7 +237,8 @@ class SimDevice:
             o0 = int(offsets[pos])
             self._pending.append(data[o0:offsets[pos + m]])
             self._marks.append((self._pending_len + offsets[pos + 1:pos + m + 1] - o0,
-                                t[pos:pos + m] + lat))
+                                t[pos:pos + m] + lat
+                                + rig_faults.extra_latency_ns(faults, t[pos:pos + m])))
             self._pending_len += int(offsets[pos + m]) - o0
             self._ahead_pos += m
             self._seg_j += m
@@ -311,8 +314,10 @@ class SimDevice:
         corrupt = np.zeros(len(t), dtype=bool)
         g = g0 + np.arange(len(t))
         for f in self.world.faults_at(self.placement):
-            if f.kind in ("stall", "disconnect"):
+            if f.kind in ("stall", "disconnect", "silent"):
                 keep &= ~((t >= f.t_ns) & (t < _fault_end_ns(f)))
+                continue
+            if f.kind == "drift":  # a delay, applied where the bytes reach the host
                 continue
             start = self._fault_start.get(id(f))
             if start is None:
@@ -429,7 +434,7 @@ def garbage(data_len: int, host_baud: int, device_baud: int, seed: int) -> bytes
 
 
 def _fault_end_ns(f: InjectedFault) -> float:
-    """End of a stall (2 s by default) or disconnect (for good by default), ns."""
+    """End of a stall (2 s by default), a disconnect or a silence (for good by default), ns."""
     dur = f.params.get("duration_s", 2.0 if f.kind == "stall" else None)
     return math.inf if dur is None else f.t_ns + float(dur) * 1e9
 

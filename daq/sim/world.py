@@ -28,6 +28,7 @@ from scipy import signal
 
 from daq.clock import Clock
 from daq.dsp.signals import G_M_S2
+from daq.sim import faults as rig_faults
 from daq.stream import HEAD_PLACEMENTS, PLACEMENTS
 from daq.wit.units import ACC_FULL_SCALE_G, RAW_FULL_SCALE
 
@@ -42,7 +43,9 @@ NOISE_DENSITY_UG_RTHZ = 150.0
 SEAT_NOISE_G = 0.0005  #: rms of the seat's own small mechanical vibration, g
 GYRO_NOISE_DPS = 0.05  #: rms gyro noise per sample, deg/s
 DRIFT_PPM = 30.0  #: device crystals are drawn within ± this many ppm
-FAULT_KINDS = ("artefact", "corrupt", "drop", "stall", "disconnect")
+#: byte-level faults (the device applies them), artefacts, and the rig faults of daq/sim/faults.py
+FAULT_KINDS = ("artefact", "corrupt", "drop", "stall", "disconnect", *rig_faults.RIG_FAULT_KINDS)
+_BYTE_FAULTS = ("corrupt", "drop", "stall", "disconnect", *rig_faults.DEVICE_RIG_FAULTS)
 
 #: Bandwidth (Hz) of the simulated part's digital low-pass until a BANDWIDTH write changes it:
 #: code 4, the low factory default of WitMotion's parts; it passes the study's 1-5 Hz with
@@ -293,7 +296,7 @@ class SimWorld:
         Kinds and keywords: ``artefact`` (duration_s=0.4, amplitude_g=1.5), ``corrupt``
         (frames=5: one byte damaged in each), ``drop`` (frames=16 not sent), ``stall``
         (duration_s=2.0 without output; those samples are lost), ``disconnect``
-        (duration_s=None: for good).
+        (duration_s=None: for good), and the rig faults of ``daq/sim/faults.py``.
         """
         if kind not in FAULT_KINDS:
             raise ValueError(f"unknown fault {kind!r}; choose from {', '.join(FAULT_KINDS)}")
@@ -307,6 +310,8 @@ class SimWorld:
             self._artefacts[placement].append((
                 fault.t_ns, round(float(kw.get("duration_s", 0.4)) * 1e9),
                 float(kw.get("amplitude_g", 1.5)), direction / np.linalg.norm(direction)))
+        if kind == "upside_down":
+            self.rotation[placement] = rig_faults.turned_over(self.rotation[placement])
         self.faults.append(fault)
         self._changes += 1
         return fault
@@ -342,7 +347,7 @@ class SimWorld:
 
     def faults_at(self, placement: str) -> list[InjectedFault]:
         """Byte-level faults (not artefacts) injected at ``placement``."""
-        return [f for f in self.faults if f.placement == placement and f.kind != "artefact"]
+        return [f for f in self.faults if f.placement == placement and f.kind in _BYTE_FAULTS]
 
     def truth(self) -> dict[str, str]:
         """Everything needed to validate an analysis against what was simulated."""
@@ -452,6 +457,8 @@ class SimWorld:
             sensor: NDArray[np.complex128] | None = None
         else:
             sensor = lowpass_gain(bandwidth_hz, self.rate_hz, freqs)[seg]
+        if placement == "seat" and self.faults:
+            amp_g, phase = rig_faults.seat_follows(self.faults, t, amp_g, phase)
         if placement in ("plate", "seat"):
             if sensor is None:
                 return amp_g * np.sin(phase)
@@ -546,6 +553,8 @@ class SimWorld:
         world = np.zeros((len(k), 3))
         t = self.sample_times_ns(placement, k)
         world[:, 2] = 1.0 + self._vertical(placement, t, "total", bandwidth_hz)
+        if self.faults:  # taps, a loose patch
+            world[:, 2] = rig_faults.vertical_g(self.faults, placement, t, world[:, 2])
         if placement == "seat":
             world[:, 2] += SEAT_NOISE_G * self._noise(placement, k, 1, 4, bandwidth_hz)[:, 0]
         arts = self._artefacts[placement]
@@ -574,8 +583,12 @@ class SimWorld:
             sel = which == j
             bw = self._bw[placement][j]
             ks = k if len(bw_t) == 1 else k[sel]
-            out[sel] = self._force(placement, ks, bw) + self.noise_rms_unfiltered_g * self._noise(
-                placement, ks, 3, 5, bw)
+            noise = self.noise_rms_unfiltered_g * self._noise(placement, ks, 3, 5, bw)
+            if self.faults:
+                factor = rig_faults.noise_factor(self.faults, placement,
+                                                 self.sample_times_ns(placement, ks))
+                noise *= np.reshape(factor, (-1, 1)) if np.ndim(factor) else factor
+            out[sel] = self._force(placement, ks, bw) + noise
         return out
 
     def acc_counts(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.int16]:
