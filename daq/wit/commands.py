@@ -25,6 +25,15 @@ REG_CLOCK = 0x30
 REG_BATTERY = 0x64
 REG_UNLOCK = 0x69
 REG_DEVICE_ID = 0x7F
+# Registers the vendor's own software reads (docs/witmotion.md "Sources and disagreements").
+REG_ORIENT = 0x23
+REG_AXIS6 = 0x24
+REG_VERSION_HIGH = 0x2F  #: the version's high word (named CCBW in one register map: D12)
+REG_MAG = 0x3A  #: HX, HY, HZ
+REG_TEMP = 0x40  #: centi-degrees C
+REG_QUATERNION = 0x51
+REG_BATVAL = 0x5C  #: battery on serial parts (untested); BLE parts answer at 0x64 (D13)
+REG_MAGSENSOR = 0x72  #: magnetometer type, for the µT scale
 
 UNLOCK_VALUE = 0xB588
 
@@ -158,3 +167,13 @@ def parse_commands(data: bytes) -> tuple[list[Command], bytes]:
 
 def _keys(table: dict[float, int] | dict[int, int]) -> str:
     return ", ".join(f"{k:g}" for k in table)
+
+
+def firmware_version(low: int, high: int) -> str:
+    """The firmware version as the vendor's software shows it, from registers 0x2E (``low``)
+    and 0x2F (``high``): ``a.b.c`` when bit 31 of ``high << 16 | low`` is set, else ``low`` in
+    decimal (docs/witmotion.md "Sources and disagreements", S8)."""
+    v = (high & 0xFFFF) << 16 | (low & 0xFFFF)
+    if v >> 31:
+        return f"{(v >> 14) & 0x1FFFF}.{(v >> 8) & 0x3F}.{v & 0xFF}"
+    return str(low & 0xFFFF)
