@@ -7,6 +7,7 @@ A rig file (TOML) names the transport of each placement::
     [sensors.forehead]
     url = "serial:///dev/serial/by-id/usb-WCH_USB_Serial-if00?baud=921600"
     device_id = "1A2B3C4D5E6F708192A3B4C5"   # optional: registers 0x7F-0x84, 24 hex digits
+    gravity = "-z"                      # optional: the axis that reads +1 g when mounted right
     # rate_hz = 1600                    # optional per sensor
 
 and likewise ``[sensors.backhead]``, ``[sensors.seat]``, ``[sensors.plate]``. ``sim`` is the
@@ -28,6 +29,7 @@ from daq.transports import SCHEMES, SimulatedPorts, TransportError, open_transpo
 from daq.wit.device import DEVICE_ID_REGISTERS
 
 DEFAULT_RATE_HZ = 1600.0
+GRAVITY_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 
 class RigError(Exception):
@@ -109,6 +111,7 @@ class SensorSpec:
     url: str
     rate_hz: float
     device_id: str | None = None
+    gravity: str | None = None  #: the axis reading +1 g at rest when mounted right (daq check)
 
 
 @dataclass(frozen=True)
@@ -157,11 +160,16 @@ def parse_rig_file(path: str | Path) -> list[SensorSpec]:
         table = sensors.get(placement)
         if not isinstance(table, dict):
             raise RigError(f"{key}: missing; the rig needs all of {', '.join(PLACEMENTS)}")
-        bad = set(table) - {"url", "rate_hz", "device_id"}
+        bad = set(table) - {"url", "rate_hz", "device_id", "gravity"}
         if bad:
             raise RigError(
-                f"{key}.{sorted(bad)[0]}: unknown key (expected url, rate_hz, device_id)"
+                f"{key}.{sorted(bad)[0]}: unknown key (expected url, rate_hz, device_id, "
+                "gravity)"
             )
+        gravity = table.get("gravity")
+        if gravity is not None and gravity not in GRAVITY_AXES:
+            raise RigError(f"{key}.gravity: must be one of {', '.join(GRAVITY_AXES)} (the axis "
+                           f"that reads +1 g at rest), not {gravity!r}")
         url = table.get("url")
         if not isinstance(url, str) or "://" not in url:
             raise RigError(f"{key}.url: missing or not a URL such as serial:///dev/ttyUSB0")
@@ -177,7 +185,7 @@ def parse_rig_file(path: str | Path) -> list[SensorSpec]:
             if not ok or any(c not in "0123456789abcdefABCDEF" for c in str(device_id)):
                 raise RigError(f"{key}.device_id: must be 24 hex digits, not {device_id!r}")
         rate = _rate(table.get("rate_hz", default_rate), f"{key}.rate_hz")
-        specs.append(SensorSpec(placement, url, rate, device_id))
+        specs.append(SensorSpec(placement, url, rate, device_id, gravity))
     return specs
 
 

@@ -14,13 +14,20 @@ from daq.sim import Simulator, SimWorld
 from daq.transports import Transport, open_transport
 
 
-def make_rig(spec: str, clock: Clock, *, rate_hz: float = 1600.0,
-             seed: int = 0) -> tuple[Rig, SimWorld | None]:
+def make_rig(spec: str, clock: Clock, *, rate_hz: float = 1600.0, seed: int = 0,
+             subject: bool = True) -> tuple[Rig, SimWorld | None]:
     """Open the rig named by ``spec`` (a rig TOML file, ``sim`` or ``sim:SEED``) and, for a
-    simulated one, its world (the motor, the subject's posture, the truth to record)."""
+    simulated one, its world (the motor, the subject's posture, the truth to record).
+
+    ``subject=False`` (``daq check``): nobody on the rig, the head patches rest on the seat
+    and move with it."""
     parsed = parse_rig_spec(spec)
     if not parsed.simulated:
         return load_rig(spec, clock), None
+    if not subject:
+        world = SimWorld(clock, rate_hz=rate_hz, seed=seed)
+        world.nod_ratio = 0.0
+        return load_rig(spec, clock, sim=Simulator(world), sim_rate_hz=world.rate_hz), world
     from analysis.model import draw_subject, head_transmissibility, nominal_parameters
 
     seed_ = parsed.subject_seed
