@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from daq.cli import decode, devices, errors, live, run, session, simdevice
+from daq.cli import check, decode, devices, errors, live, run, session, simdevice
 
 app = typer.Typer(
     name="daq",
@@ -18,7 +18,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for _module in (devices, simdevice, decode, session, run, live):
+for _module in (devices, simdevice, decode, session, run, check, live):
     _module.register(app)
 
 
