@@ -590,9 +590,15 @@ def _header(an: SessionAnalysis, n_usable: int) -> str:
         sim = md["simulation"]
         rows.append(("Simulated rig", f"yes (subject seed {sim.get('subject_seed', '?')}, "
                                       f"noise {sig(sim.get('noise_rms_g', 'nan'), 2)} g r.m.s.)"))
+    check = md.get("rig_check")
+    if check is not None:
+        rows.append(("Rig check", _rig_check_line(check)))
     tab = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>"
                   for k, v in rows)
     out = f"<table class='t'>{tab}</table>"
+    if check is not None:
+        out += "".join(f"<p class='warn'>Rig check: {html.escape(w)}</p>"
+                       for w in filter(None, check.get("warnings", "").split(" | ")))
     if an.sensors:
         sens = pd.DataFrame([{"sensor": s["placement"],
                               "configured rate (Hz)": sig(s["configured_hz"]),
@@ -606,6 +612,17 @@ def _header(an: SessionAnalysis, n_usable: int) -> str:
     out += "".join(f"<p class='warn'>Warning: {html.escape(w)}</p>" for w in an.warnings
                    if "truncated" not in w)
     return out
+
+
+def _rig_check_line(check: dict[str, str]) -> str:
+    """The session's rig check (``daq check``, stored by ``daq run --rig-check``) in a line."""
+    if check.get("status") != "given":
+        return "none given"
+    steps = "; ".join(f"{k.removeprefix('step.')} {v.partition(':')[0]}"
+                      for k, v in check.items() if k.startswith("step."))
+    sim = " on the simulated rig" if check.get("simulated") == "true" else ""
+    return (f"{check.get('verdict', '?').upper()}{sim}, made {check.get('made_at', '?')} "
+            f"({steps})")
 
 
 def _methods(an: SessionAnalysis, curves: pd.DataFrame) -> str:

@@ -37,7 +37,7 @@ class _Echo:
             typer.echo(f"{text} y (--yes)")
             return True
         while True:
-            answer = typer.prompt(text, default="y", show_default=False).strip().lower()
+            answer = str(typer.prompt(text, default="y", show_default=False)).strip().lower()
             if answer in ("y", "yes", "n", "no"):
                 return answer.startswith("y")
 
@@ -47,7 +47,7 @@ def _parse_faults(texts: list[str]) -> list[tuple[str, str, dict[str, Any]]]:
     from daq.sim.world import FAULT_KINDS
     from daq.stream import PLACEMENTS
 
-    out = []
+    out: list[tuple[str, str, dict[str, Any]]] = []
     for text in texts:
         placement, _, rest = text.partition(":")
         if placement not in PLACEMENTS or not rest:
@@ -113,45 +113,54 @@ def register(app: typer.Typer) -> None:
         raise typer.Exit(code)
 
 
+def open_check(rig_text: str, spec: Any, clock: Any, options: Any,
+               faults: list[tuple[str, str, dict[str, Any]]]) -> tuple[Any, Any, Any]:
+    """The rig, the exciter and (simulated rig) the hand that taps, for a check of
+    ``rig_text``; ``options`` gets the device ids and gravity axes to expect. Raises
+    ``RigError``."""
+    from daq.cli.wiring import make_rig
+    from protocols.exciter import Exciter, ManualExciter, SimExciter
+
+    rig, world = make_rig(rig_text, clock, subject=False)
+    for p, s in rig.sensors.items():
+        options.device_ids[p] = s.device_id or s.transport.device_id
+    for s in spec.sensors:
+        if s.gravity is not None:
+            options.gravity[s.placement] = s.gravity
+    exciter: Exciter = ManualExciter()
+    tap = None
+    if world is not None:
+        # the patches as mounted, before any fault turns one over
+        options.gravity = {p: world.rotation[p][2].copy() for p in rig.sensors}
+        exciter = SimExciter(world.motor)
+
+        def tap(at_s: float) -> None:
+            world.inject("tap", "plate", at_s=at_s)
+
+        for placement, kind, kw in faults:
+            if kind == "wrong_baud":
+                rig.sensors[placement].transport.set_baud(WRONG_BAUD)
+            else:
+                world.inject(kind, placement, **kw)
+    return rig, exciter, tap
+
+
 def _run(rig_text: str, spec: Any, target: Path, *, yes: bool, frequency: float,
          still_s: float, faults: list[tuple[str, str, dict[str, Any]]]) -> int:
     from daq.cli.run import _software_version
-    from daq.cli.wiring import make_rig
     from daq.clock import Clock, SimulatedClock, SystemClock
     from daq.rig import RigError
     from protocols.check import certificate
     from protocols.check.procedure import CheckOptions, RigCheck
-    from protocols.exciter import Exciter, ManualExciter, SimExciter
 
     clock: Clock = SimulatedClock(0) if spec.simulated else SystemClock()
+    opts = CheckOptions(frequency_hz=frequency, still_s=still_s)
     try:
-        rig, world = make_rig(rig_text, clock, subject=False)
+        rig, exciter, tap = open_check(rig_text, spec, clock, opts, faults)
     except (RigError, OSError, ValueError) as exc:
         typer.echo(f"error: RIG: {exc}", err=True)
         return 2
     with rig:
-        opts = CheckOptions(frequency_hz=frequency, still_s=still_s)
-        devices: dict[str, str | None] = {}
-        for p, s in rig.sensors.items():
-            opts.device_ids[p] = s.device_id or s.transport.device_id
-        for s in spec.sensors:
-            if s.gravity is not None:
-                opts.gravity[s.placement] = s.gravity
-        exciter: Exciter = ManualExciter()
-        tap = None
-        if world is not None:
-            # the patches as mounted, before any fault turns one over
-            opts.gravity = {p: world.rotation[p][2].copy() for p in rig.sensors}
-            exciter = SimExciter(world.motor)
-
-            def tap(at_s: float) -> None:
-                world.inject("tap", "plate", at_s=at_s)
-
-            for placement, kind, kw in faults:
-                if kind == "wrong_baud":
-                    rig.sensors[placement].transport.set_baud(WRONG_BAUD)
-                else:
-                    world.inject(kind, placement, **kw)
         procedure = RigCheck(rig, clock, exciter, _Echo(yes), opts, tap=tap,
                              tick_s=0.1 if spec.simulated else 0.02)
         try:
@@ -160,16 +169,13 @@ def _run(rig_text: str, spec: Any, target: Path, *, yes: bool, frequency: float,
             procedure.stopped = "interrupted (Ctrl-C)"
             steps = procedure.steps
             exciter.stop()
-        for st in steps:
-            for p, fig in st.sensors.items():
-                if st.name == "identity" and fig.get("device_id"):
-                    devices[p] = fig["device_id"]
-        verdict = procedure.verdict()
-        cert = certificate.build([s.as_dict() for s in steps], verdict, rig=rig_text,
-                                 simulated=spec.simulated, devices=devices,
-                                 software=_software_version(), stopped=procedure.stopped,
+        cert = certificate.build([s.as_dict() for s in steps], procedure.verdict(),
+                                 rig=rig_text, simulated=spec.simulated,
+                                 devices=procedure.devices(), software=_software_version(),
+                                 stopped=procedure.stopped,
                                  options={"frequency_hz": frequency, "still_s": still_s,
                                           "faults": [f"{p}:{k}" for p, k, _ in faults]})
+    verdict = cert["verdict"]
     page = certificate.write(cert, target)
     typer.echo("")
     for st in steps:

@@ -127,6 +127,9 @@ def register(app: typer.Typer) -> None:
         live_memory: LiveMemory = "2GiB",
         force: Annotated[bool, typer.Option(
             "--force", help="Replace --out if it is an existing file.")] = False,
+        rig_check: Annotated[Path | None, typer.Option(
+            "--rig-check", help="The rig certificate of `daq check` (JSON), stored in the "
+            "session; warns when missing, failed, old, or made with other sensors.")] = None,
     ) -> None:
         """Run a protocol with a subject and record the session."""
         from protocols.definition import ProtocolError, expand_plan, load_protocol, remaining
@@ -172,6 +175,7 @@ def register(app: typer.Typer) -> None:
             plan = remaining(plan, done)
 
         _check_rig_spec(rig, proto)  # a rehearsal catches a bad rig file too
+        certificate = _load_rig_check(rig_check)
         if dry_run:
             _dry_run(plan, fmt)
             return
@@ -204,7 +208,8 @@ def register(app: typer.Typer) -> None:
         end = _record(
             proto, plan, session, done, rig, path, fast=fast, yes=yes or fast,
             operator=operator, notes=notes, live_opts=live_opts, rate_hz=rate,
-            final_path=target, subject_info=subject_info, whole_plan=whole_plan)
+            final_path=target, subject_info=subject_info, whole_plan=whole_plan,
+            rig_check=(certificate, rig_check))
         code, complete, outcomes, copied = end.code, end.complete, end.outcomes, end.copied
         resume_hint = (f"daq run {protocol} --rig {rig} --subject {subject} --resume {path}"
                        f"{' --fast' if fast else ''}")
@@ -234,6 +239,32 @@ def register(app: typer.Typer) -> None:
                         outcomes, fast)
         if code:
             raise typer.Exit(code)
+
+
+def _load_rig_check(path: Path | None) -> Any:
+    """The certificate of ``--rig-check``, or None; a file that is no certificate is an
+    error before anything is opened."""
+    if path is None:
+        return None
+    from protocols.check.certificate import CertificateError, load
+
+    try:
+        return load(path)
+    except CertificateError as exc:
+        raise fail(f"--rig-check: {exc}") from None
+
+
+def _rig_check_record(cert: Any, path: Path | None, rig_md: dict[str, str]) -> dict[str, str]:
+    """The session's ``rig_check`` metadata, after warning on stderr about what is wrong with
+    the certificate (missing, failed, old, other sensors)."""
+    from protocols.check.certificate import assess, metadata
+
+    devices = {k.removesuffix(".device_id"): v for k, v in rig_md.items()
+               if k.endswith(".device_id")}
+    warnings = assess(cert, devices)
+    for w in warnings:
+        typer.echo(f"warning: rig check: {w}", err=True)
+    return metadata(cert, path, warnings)
 
 
 def _free_name(path: Path) -> Path:
@@ -320,9 +351,11 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             live_opts: LiveOptions, rate_hz: float | None = None,
             final_path: Path | None = None,
             subject_info: dict[str, str] | None = None,
-            whole_plan: Any = None) -> RecordingEnd:
+            whole_plan: Any = None,
+            rig_check: tuple[Any, Path | None] = (None, None)) -> RecordingEnd:
     """Run and record (``rate_hz``: the simulated rig's rate, Hz; ``whole_plan``: the plan
-    before a resume took out its ``done`` trials, for the dashboard); returns how it ended."""
+    before a resume took out its ``done`` trials, for the dashboard; ``rig_check``: the
+    certificate of ``daq check`` and its file, or Nones); returns how it ended."""
     from daq.cli.wiring import make_rig
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
@@ -355,6 +388,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
             rig=rig.metadata(), software=_software_version(),
             simulation=world.truth() if world is not None else None, subject=subject_info)
+        md["rig_check"] = _rig_check_record(*rig_check, md["rig"])
         carried = _kept_vdv(session)
         if session is not None:
             md["session"]["resumed_from"] = str(session.path if hasattr(session, "path") else "")

@@ -73,6 +73,9 @@ def summarise(session: Session) -> dict[str, Any]:
         "subject": session.metadata.get("subject", {}),
         "protocol": protocol,
         **({k: session.metadata[k] for k in ("resume", "recovered") if k in session.metadata}),
+        **({"rig_check": {k: v for k, v in session.metadata["rig_check"].items()
+                          if k != "certificate_json"}} if "rig_check" in session.metadata
+           else {}),
         "sensors": sensors,
         "events": len(session.events),
         "damages": [{"start_byte": d.start, "end_byte": d.end, "what": d.what,

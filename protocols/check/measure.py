@@ -56,7 +56,7 @@ class Record:
         """Samples per second over the record (NaN for fewer than two)."""
         if self.n < 2:
             return math.nan
-        return (self.n - 1) / ((self.t_ns[-1] - self.t_ns[0]) / 1e9)
+        return float((self.n - 1) / ((self.t_ns[-1] - self.t_ns[0]) / 1e9))
 
     def vertical_g(self, gravity_unit: FloatArray | None = None) -> FloatArray:
         """Acceleration along gravity (g, up positive, gravity removed): projected on

@@ -90,7 +90,8 @@ class Step:
         """Set the step's verdict and reason from its findings; ``passed`` says what a pass
         means."""
         self.verdict = worst([f.verdict for _, f in self.findings])
-        bad = [(w, f) for w, f in self.findings if f.verdict == self.verdict and f.verdict != "pass"]
+        bad = [(w, f) for w, f in self.findings
+               if f.verdict == self.verdict and f.verdict != "pass"]
         self.reason = "; ".join(f"{w}: {f.reason}" if w != "rig" else f.reason
                                 for w, f in bad) if bad else passed
 
@@ -496,6 +497,13 @@ class RigCheck:
         elif thd > limit("thd_warn"):
             st.judge(p, "warn", f"harmonic distortion {100 * thd:.1f} % (above "
                      f"{100 * limit('thd_warn'):g} %)")
+
+    def devices(self) -> dict[str, str | None]:
+        """The device id each placement answered with in the identity step."""
+        ident = next((s for s in self.steps if s.name == "identity"), None)
+        if ident is None:
+            return {}
+        return {p: fig.get("device_id") for p, fig in ident.sensors.items()}
 
     def verdict(self) -> str:
         """The check's verdict: the worst step's; fail when stopped before the end."""
