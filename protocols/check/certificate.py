@@ -161,7 +161,8 @@ def _cell(v: Any) -> str:
 
 _COLUMNS = {
     "identity": [("device_id", "device id"), ("firmware", "firmware"), ("framing", "framing"),
-                 ("baud", "baud"), ("configured_hz", "rate set, Hz"),
+                 ("baud", "sensor baud"), ("host_baud", "host baud"),
+                 ("configured_hz", "rate set, Hz"),
                  ("delivered_hz", "rate got, Hz"), ("bandwidth_hz", "bandwidth, Hz"),
                  ("checksum_errors", "bad sums"), ("skipped_bytes", "skipped bytes")],
     "still": [("gravity_g", "|g|, g"), ("gravity_axis", "gravity on"),
@@ -262,6 +263,10 @@ def render_html(cert: dict[str, Any]) -> str:
     devices = ", ".join(f"{p} {d or '—'}" for p, d in cert.get("devices", {}).items())
     stopped = (f"<p class='reason'>Stopped: {html.escape(cert['stopped'])}</p>"
                if cert.get("stopped") else "")
+    todo = [f"<li><b>{_e(s['title'])}</b>: {_e(s['reason'])}</li>" for s in cert["steps"]
+            if s["verdict"] == "fail"]
+    if todo:
+        stopped += f"<p><b>Fix before a session, then check again:</b></p><ul>{''.join(todo)}</ul>"
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>Rig check {_e(cert['verdict'])}</title>
 <style>

@@ -82,9 +82,11 @@ class Step:
         self.findings.append((who, Finding(verdict, reason)))
         if who in self.sensors:
             s = self.sensors[who]
-            if VERDICTS.index(verdict) >= VERDICTS.index(s.get("verdict", "pass")):
-                s["verdict"] = verdict
-                s["reason"] = reason if verdict != "pass" or not s.get("reason") else s["reason"]
+            now = VERDICTS.index(s.get("verdict", "pass"))
+            if VERDICTS.index(verdict) > now or not s.get("reason"):
+                s["verdict"], s["reason"] = verdict, reason
+            elif VERDICTS.index(verdict) == now and verdict != "pass":
+                s["reason"] += "; " + reason
 
     def close(self, passed: str) -> None:
         """Set the step's verdict and reason from its findings; ``passed`` says what a pass
@@ -184,7 +186,7 @@ class RigCheck:
             s = self.rig.sensors[p]
             stats = _delta(_stats(s), stats0[p])
             types = sorted(stats.pop("frames_by_type"))
-            fig: dict[str, Any] = {"url": s.transport.url, "baud": s.transport.baud,
+            fig: dict[str, Any] = {"url": s.transport.url, "host_baud": s.transport.baud,
                                    "configured_hz": s.configured_hz, **stats}
             st.sensors[p] = fig
             n = recs[p].n
@@ -222,7 +224,7 @@ class RigCheck:
         rr, bw, ver = read(cmd.REG_RRATE), read(cmd.REG_BANDWIDTH), read(cmd.REG_VERSION)
         baud = read(cmd.REG_BAUD)
         bauds = {c: b for b, c in cmd.BAUD_CODES.items()}
-        fig["baud_register"] = None if baud is None else bauds.get(baud[0])
+        fig["baud"] = None if baud is None else bauds.get(baud[0])
         rates = {c: hz for hz, c in cmd.RRATE_CODES.items()}
         bws = {c: hz for hz, c in cmd.BANDWIDTH_CODES.items()}
         fig["rate_code"] = None if rr is None else f"0x{rr[0]:02X}"
@@ -493,7 +495,7 @@ class RigCheck:
         if thd > limit("thd_fail"):
             st.judge(p, "fail", f"harmonic distortion {100 * thd:.0f} % (limit "
                      f"{100 * limit('thd_fail'):g} %): a loose patch or a rattling mount. "
-                     "Press the patch down, check the plate's bolts")
+                     f"Press the patch down, check the {p}'s mounting")
         elif thd > limit("thd_warn"):
             st.judge(p, "warn", f"harmonic distortion {100 * thd:.1f} % (above "
                      f"{100 * limit('thd_warn'):g} %)")
