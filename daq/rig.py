@@ -7,6 +7,7 @@ A rig file (TOML) names the transport of each placement::
     [sensors.forehead]
     url = "serial:///dev/serial/by-id/usb-WCH_USB_Serial-if00?baud=921600"
     device_id = "1A2B3C4D5E6F708192A3B4C5"   # optional: registers 0x7F-0x84, 24 hex digits
+                                        # (daq probe), or the vendor app's 12-character serial
     gravity = "-z"                      # optional: the axis that reads +1 g when mounted right
     # rate_hz = 1600                    # optional per sensor
 
@@ -26,7 +27,7 @@ from daq.clock import Clock
 from daq.sensor import Sensor
 from daq.stream import PLACEMENTS, Health, StreamItem
 from daq.transports import SCHEMES, SimulatedPorts, TransportError, open_transport
-from daq.wit.device import DEVICE_ID_REGISTERS
+from daq.wit.device import DEVICE_ID_REGISTERS, device_id_from_text
 
 DEFAULT_RATE_HZ = 1600.0
 GRAVITY_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
@@ -130,6 +131,22 @@ def _rate(value: Any, key: str) -> float:
     return float(value)
 
 
+def _device_id(value: Any, key: str) -> str | None:
+    """A rig file's device id: 24 hex digits (as daq probe prints it), or the 12-character
+    serial number the vendor's software shows; returned as the 24 hex digits."""
+    if value is None:
+        return None
+    hexdigits = "0123456789abcdefABCDEF"
+    if isinstance(value, str) and len(value) == 4 * DEVICE_ID_REGISTERS and all(
+            c in hexdigits for c in value):
+        return value.upper()
+    if isinstance(value, str) and len(value) == 2 * DEVICE_ID_REGISTERS and value.isascii() \
+            and value.isprintable():
+        return device_id_from_text(value)
+    raise RigError(f"{key}: must be 24 hex digits (as daq probe prints it) or the 12-character "
+                   f"serial number of the vendor's app, not {value!r}")
+
+
 def parse_rig_file(path: str | Path) -> list[SensorSpec]:
     """Read and check a rig file; ``RigError`` names the key and the reason."""
     p = Path(path)
@@ -179,11 +196,7 @@ def parse_rig_file(path: str | Path) -> list[SensorSpec]:
         if url in seen_urls:
             raise RigError(f"{key}.url: {url} is also sensors.{seen_urls[url]}")
         seen_urls[url] = placement
-        device_id = table.get("device_id")
-        if device_id is not None:
-            ok = isinstance(device_id, str) and len(device_id) == 4 * DEVICE_ID_REGISTERS
-            if not ok or any(c not in "0123456789abcdefABCDEF" for c in str(device_id)):
-                raise RigError(f"{key}.device_id: must be 24 hex digits, not {device_id!r}")
+        device_id = _device_id(table.get("device_id"), f"{key}.device_id")
         rate = _rate(table.get("rate_hz", default_rate), f"{key}.rate_hz")
         specs.append(SensorSpec(placement, url, rate, device_id, gravity))
     return specs

@@ -22,6 +22,19 @@ from daq.transports.base import Read, Transport, TransportError, drain
 
 NOTIFY_UUID = "0000ffe4-0000-1000-8000-00805f9a34fb"
 WRITE_UUID = "0000ffe9-0000-1000-8000-00805f9a34fb"
+
+
+def characteristic_uuid(client: Any, short: str, default: str) -> str:
+    """The UUID of the discovered characteristic whose 16-bit part is ``short`` (``ffe4``),
+    else ``default``: one third-party report has the base ``...9b34fb`` on some units instead
+    of the vendor SDK's ``...9a34fb`` (docs/witmotion.md), and the 16-bit part is what both
+    agree on."""
+    for service in getattr(client, "services", None) or ():
+        for char in getattr(service, "characteristics", ()):
+            uuid = str(getattr(char, "uuid", ""))
+            if uuid.lower().startswith(f"0000{short}-"):
+                return uuid
+    return default
 #: seconds between reconnection attempts; the last value repeats
 BACKOFF_S: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0, 8.0, 15.0)
 
@@ -83,6 +96,7 @@ class BleTransport(Transport):
         self._factory = client_factory or _bleak_factory
         self._backoff_s = backoff_s
         self._queue: queue.Queue[Read] = queue.Queue()
+        self._write_uuid = WRITE_UUID
         self._connected = False
         self._closing = False
         self._reconnecting = False
@@ -109,7 +123,9 @@ class BleTransport(Transport):
     async def _connect_once(self) -> None:
         self.attempts += 1
         await self._client.connect()
-        await self._client.start_notify(NOTIFY_UUID, self._on_notify)
+        self._write_uuid = characteristic_uuid(self._client, "ffe9", WRITE_UUID)
+        await self._client.start_notify(characteristic_uuid(self._client, "ffe4", NOTIFY_UUID),
+                                        self._on_notify)
         self._connected = True
         self.error = ""
 
@@ -159,7 +175,8 @@ class BleTransport(Transport):
         if not self._connected:
             raise TransportError(f"{self.address}: not connected")
         fut = asyncio.run_coroutine_threadsafe(
-            self._client.write_gatt_char(WRITE_UUID, bytes(data), response=False), self._loop
+            self._client.write_gatt_char(self._write_uuid, bytes(data),
+                                         response=False), self._loop
         )
         try:
             fut.result(timeout=5.0)

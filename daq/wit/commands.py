@@ -37,10 +37,11 @@ REG_MAGSENSOR = 0x72  #: magnetometer type, for the µT scale
 
 UNLOCK_VALUE = 0xB588
 
-#: Output rate (Hz) -> RRATE code. 125 Hz is code 0x0A (reads as 200 Hz on some parts).
+#: Output rate (Hz) -> RRATE code. Code 0x0A (125 Hz) is left out: the vendor's register map
+#: marks it "only WT931" (docs/witmotion.md D11). No code exists above 200 Hz.
 RRATE_CODES: dict[float, int] = {
     0.2: 0x01, 0.5: 0x02, 1.0: 0x03, 2.0: 0x04, 5.0: 0x05, 10.0: 0x06,
-    20.0: 0x07, 50.0: 0x08, 100.0: 0x09, 125.0: 0x0A, 200.0: 0x0B,
+    20.0: 0x07, 50.0: 0x08, 100.0: 0x09, 200.0: 0x0B,
 }
 RRATE_SINGLE = 0x0C
 RRATE_OFF = 0x0D

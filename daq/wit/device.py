@@ -103,8 +103,29 @@ class ConfigCheck:
 
 
 def format_device_id(values: tuple[int, ...] | list[int]) -> str:
-    """Device id registers 0x7F-0x84 as 24 upper-case hex digits."""
+    """Device id registers 0x7F-0x84 as 24 upper-case hex digits (each register big-endian:
+    the form this software records)."""
     return "".join(f"{v & 0xFFFF:04X}" for v in values)
+
+
+def device_id_text(hex_id: str) -> str | None:
+    """The device id as the vendor's software shows it (the serial number): the 12 bytes of
+    registers 0x7F-0x84, each register little-endian, as text; None unless all are printable
+    (docs/witmotion.md "Sources and disagreements", S8)."""
+    try:
+        regs = [int(hex_id[i:i + 4], 16) for i in range(0, len(hex_id), 4)]
+    except ValueError:
+        return None
+    data = b"".join(r.to_bytes(2, "little") for r in regs)
+    return data.decode("ascii") if data and all(0x20 <= b < 0x7F for b in data) else None
+
+
+def device_id_from_text(serial: str) -> str:
+    """The 24 hex digits of a 12-character serial number as the vendor's software shows it
+    (the inverse of ``device_id_text``)."""
+    data = serial.encode("ascii")
+    return "".join(f"{int.from_bytes(data[i:i + 2], 'little'):04X}"
+                   for i in range(0, len(data), 2))
 
 
 class WitDevice:
@@ -141,10 +162,11 @@ class WitDevice:
 
     def read_device_id(self) -> str:
         """The device id (registers 0x7F-0x84) as 24 hex digits."""
-        values = list(self.read_registers(cmd.REG_DEVICE_ID))
-        if len(values) < DEVICE_ID_REGISTERS:
-            values += list(self.read_registers(cmd.REG_DEVICE_ID + len(values)))
-        return format_device_id(values[:DEVICE_ID_REGISTERS])
+        # Four registers per reply on both framings: the vendor's own software trusts only the
+        # first four words of a 0x71 reply and reads 0x7F and then 0x83 (docs/witmotion.md D9).
+        values = list(self.read_registers(cmd.REG_DEVICE_ID))[:4]
+        values += list(self.read_registers(cmd.REG_DEVICE_ID + 4))[:DEVICE_ID_REGISTERS - 4]
+        return format_device_id(values)
 
     def _command(self, data: bytes, wait_s: float = 0.1) -> None:
         self.port.write(data)
@@ -176,11 +198,15 @@ class WitDevice:
         if rsw is not None:
             writes.append(("content", cmd.REG_RSW, cmd.set_content(rsw), rsw))
         baud_cmd = cmd.set_baud(baud) if baud is not None else None
+        # Writes are accepted for 10 s after an unlock; the vendor's software unlocks again
+        # before each group of writes and before SAVE, so a long calibration or a slow link
+        # never loses the SAVE (docs/witmotion.md "Sources and disagreements", S1, S6).
         self._command(cmd.unlock(), 0.06)
         for _, _, data, _ in writes:
             self._command(data, 0.08)
         if calibrate_s is not None:
             self._command(cmd.calibrate_acc(True), calibrate_s)
+            self._command(cmd.unlock(), 0.06)
             self._command(cmd.calibrate_acc(False), 0.08)
         if baud_cmd is not None and baud is not None:
             # let the command leave the host buffer before the host changes speed
@@ -188,6 +214,7 @@ class WitDevice:
             self.port.set_baud(baud)
             self.port.clock.sleep(0.1)
             writes.append(("baud", cmd.REG_BAUD, baud_cmd, baud_cmd[3] | baud_cmd[4] << 8))
+        self._command(cmd.unlock(), 0.06)
         self._command(cmd.save(), 0.2)
         checks: list[ConfigCheck] = []
         for name, reg, _, wanted in writes:
@@ -298,8 +325,12 @@ def probe(transport: Transport, clock: Clock, seconds: float = 3.0) -> ProbeResu
             res.configured_hz = rates.get(v)
     try:
         version = device.read_registers(cmd.REG_VERSION, timeout_s=0.5, tries=2)[:2]
-        res.registers["version"] = ".".join(f"{v:04X}" for v in version)
-        res.registers["device id"] = device.read_device_id()
+        low, high = version[0], version[1] if len(version) > 1 else 0
+        res.registers["version"] = (f"{cmd.firmware_version(low, high)} (registers 0x2E "
+                                    f"0x{low:04X}, 0x2F 0x{high:04X})")
+        found = device.read_device_id()
+        text = device_id_text(found)
+        res.registers["device id"] = found + (f" (serial number {text})" if text else "")
     except TransportError:
         res.registers.setdefault("version", "no answer")
     if all(v == "no answer" for v in res.registers.values()):

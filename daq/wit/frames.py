@@ -41,7 +41,10 @@ TYPE_REPLY = 0x5F
 TYPE_PACKET = 0x61
 TYPE_REPLY_BLE = 0x71
 
-STANDARD_TYPES: tuple[int, ...] = (*range(0x50, 0x5B), TYPE_REPLY)
+#: Every 11-byte TYPE the vendor's C parser accepts with a valid SUM: 0x50-0x5A and the reply
+#: 0x5F are decoded; 0x5B-0x5E (no vendor source names them) are kept as frames of their TYPE,
+#: without columns, so that they are not counted as skipped bytes (docs/witmotion.md).
+STANDARD_TYPES: tuple[int, ...] = tuple(range(0x50, 0x60))
 PACKET_TYPES: tuple[int, ...] = (TYPE_PACKET, TYPE_REPLY_BLE)
 
 FRAME_LEN = np.zeros(256, dtype=np.int64)
@@ -119,6 +122,8 @@ TYPE_COLUMNS: dict[int, tuple[str, ...]] = {
     TYPE_REPLY: ("r0", "r1", "r2", "r3"),
     TYPE_PACKET: ("ax", "ay", "az", "wx", "wy", "wz", "roll", "pitch", "yaw"),
     TYPE_REPLY_BLE: ("reg", "r0", "r1", "r2", "r3", "r4", "r5", "r6", "r7"),
+    # 0x5B-0x5E: valid frames of a TYPE no vendor source names; counted, no columns
+    **{t: () for t in range(0x5B, 0x5F)},
 }
 
 _COLUMN_ORDER: tuple[str, ...] = (

@@ -37,6 +37,10 @@ _ROWS = (
     Limit("checksum_fail", 0.001, "fraction of frames",
           "checksum failures per frame received above this: fail (any: warn)",
           "our assumption: a sound USB link loses none"),
+    Limit("skipped_fail", 0.01, "fraction of bytes",
+          "bytes outside any valid frame above this: fail (another packet layout, a noisy line)",
+          "our assumption: a clean stream skips none; another WIT product's 28-byte 0x61 "
+          "packet skips 8 bytes of every 28 (docs/witmotion.md, V12)"),
     Limit("drops_fail", 0.001, "fraction of samples",
           "samples lost per the sample-time model above this: fail (any: warn)",
           "our assumption: 0.1 % lost leaves every 1 s window of a trial usable"),

@@ -276,6 +276,11 @@ class RigCheck:
                      "frames: loose cable, interference, or another program on the port")
         elif stats["checksum_errors"]:
             st.judge(p, "warn", f"{stats['checksum_errors']} checksum failures")
+        skipped = stats["skipped_bytes"] / max(1, stats["bytes"])
+        if skipped > limit("skipped_fail"):
+            st.judge(p, "fail", f"{100 * skipped:.0f} % of its bytes are in no valid frame: a "
+                     "packet layout this software does not know (another WIT product?) or a "
+                     "noisy line")
         st.judge(p, "pass", f"{fig['framing']} frames at {got:.0f} Hz")
 
     def _missing(self, st: Step, recs: dict[str, m.Record], need: int) -> list[str]:

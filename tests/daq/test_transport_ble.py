@@ -112,3 +112,16 @@ def test_connect_failure_is_a_clear_error() -> None:
         BleTransport("ble://AA:BB", clock, client_factory=fake.factory)
     with pytest.raises(TransportError, match="no device address"):
         BleTransport("ble://", clock, client_factory=fake.factory)
+
+
+def test_characteristics_are_matched_on_their_16_bit_part() -> None:
+    from types import SimpleNamespace
+
+    from daq.transports.ble import NOTIFY_UUID, characteristic_uuid
+
+    other_base = "0000ffe4-0000-1000-8000-00805f9b34fb"
+    client = SimpleNamespace(services=[SimpleNamespace(characteristics=[
+        SimpleNamespace(uuid="0000ffe9-0000-1000-8000-00805f9b34fb"),
+        SimpleNamespace(uuid=other_base)])])
+    assert characteristic_uuid(client, "ffe4", NOTIFY_UUID) == other_base
+    assert characteristic_uuid(SimpleNamespace(), "ffe4", NOTIFY_UUID) == NOTIFY_UUID

@@ -195,9 +195,12 @@ def test_framing_detection() -> None:
 
 
 def test_pitch_out_of_range_packet_rejected() -> None:
-    frames, dec = decode_all([frame_pkt((0,) * 7 + (16385, 0))])
+    # beyond 91°: misaligned bytes (the documented range is ±90°, with 1° of margin: V18)
+    frames, dec = decode_all([frame_pkt((0,) * 7 + (16567, 0))])
     assert len(frames) == 0
     assert dec.stats.bytes_skipped == 20
+    frames, dec = decode_all([frame_pkt((0,) * 7 + (16566, 0))])
+    assert len(frames) == 1
 
 
 # ---------------------------------------------------------------- properties
