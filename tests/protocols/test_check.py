@@ -209,3 +209,16 @@ def test_limits_table_in_the_docs_is_the_code_s() -> None:
 def test_the_budget_is_one_degree_at_5_hz() -> None:
     assert sync_budget_ms() == pytest.approx(1 / 360 / 5 * 1e3)
     assert datetime.now(UTC)  # the certificate's times are UTC
+
+
+def test_prompts_wait_for_the_operator_and_n_stops_with_a_certificate(tmp_path: Path) -> None:
+    out = tmp_path / "c.json"
+    res = runner.invoke(app, ["check", "sim", "--out", str(out)], input="y\nn\n")
+    assert res.exit_code == 1, res.output
+    assert "(y to start the identity step)" in res.output
+    assert "(y to record the still step)" in res.output
+    cert = json.loads(out.read_text())
+    assert cert["verdict"] == "fail"
+    assert cert["stopped"] == "stopped by the operator"
+    assert [s["name"] for s in cert["steps"]] == ["identity"]
+    assert "Stopped: stopped by the operator" in out.with_suffix(".html").read_text()
