@@ -7,11 +7,12 @@ import math
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 import typer
 
-from daq.cli.errors import (
+from daq.cli_errors import (
     check_new_file,
     check_out_dir,
     fail,
@@ -20,6 +21,9 @@ from daq.cli.errors import (
     staged_dir,
     staged_file,
 )
+
+if TYPE_CHECKING:
+    from analysis.trials import SessionAnalysis
 
 
 @contextlib.contextmanager
@@ -73,7 +77,7 @@ def print_frame(df: pd.DataFrame, title: str) -> None:
 def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bool,
                 full_rate: bool = False) -> None:
     """Analyse one session and write its report (the body of ``analyze session``)."""
-    from analysis.session_report import write_session_report
+    from analysis.report.session import write_session_report
     from analysis.trials import AnalysisError, analyze_session
 
     out_dir = out or Path("out") / path.stem
@@ -101,7 +105,8 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     typer.echo(f"report: {rep.html}")
 
 
-def _rerun(path: Path, an: object, rerun: Path | None, view: bool, full_rate: bool) -> None:
+def _rerun(path: Path, an: SessionAnalysis, rerun: Path | None, view: bool,
+           full_rate: bool) -> None:
     try:
         from analysis import rerun_export
     except ImportError:
@@ -149,7 +154,8 @@ def register(app: typer.Typer) -> None:
         fit: bool = typer.Option(True, "--fit/--no-fit", help="Fit the model to the cohort."),
     ) -> None:
         """Cohort statistics over sessions: paired tests vs a0, correlations, model comparison."""
-        from analysis.group import GroupError, analyze_group, write_group_report
+        from analysis.report.group import write_group_report
+        from analysis.statistics import GroupError, analyze_group
 
         seen: dict[Path, Path] = {}
         for p in paths:

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-from daq.cli.errors import check_new_file, fail
+from daq.cli_errors import check_new_file, fail
 
 FAULT_HELP = (
     "Simulated rig only: a fault to inject, PLACEMENT:KIND[@AT_S][:KEY=VALUE,...], e.g. "

@@ -21,7 +21,6 @@ from typing import Annotated, Any
 
 import typer
 
-from daq.cli.errors import check_new_file, fail
 from daq.cli.live import (
     LiveConnect,
     LiveFlag,
@@ -33,6 +32,7 @@ from daq.cli.live import (
     planned_trials,
 )
 from daq.cli.stop_signals import StopSignals
+from daq.cli_errors import check_new_file, fail
 from daq.clock import Clock, SimulatedClock, SystemClock
 from daq.stream import Bus, Event, StreamItem
 
@@ -360,8 +360,9 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
     from protocols.exciter import Exciter, ManualExciter, SimExciter
+    from protocols.interfaces import Operator
     from protocols.operator import AutoOperator, TerminalOperator
-    from protocols.runner import Operator, Runner, session_metadata
+    from protocols.runner import Runner, session_metadata
 
     start_ns = 0
     if session is not None:
@@ -391,7 +392,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
         md["rig_check"] = _rig_check_record(*rig_check, md["rig"])
         carried = _kept_vdv(session)
         if session is not None:
-            md["session"]["resumed_from"] = str(session.path if hasattr(session, "path") else "")
+            md["session"]["resumed_from"] = str(session.path)
             md["session"]["kept_trials"] = str(len(done))
             # the subject's dose before this run: the resumed file keeps it even if this run
             # stops before its guard's first reading
@@ -432,9 +433,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             with stop:
                 result = runner.run()
         finally:
-            close = getattr(op, "close", None)
-            if callable(close):
-                close()
+            op.close()
         writer.close()
         end.complete, end.outcomes = True, result.outcomes
         end.reason = (ExitReason.DONE if result.state.value == "done"
@@ -463,7 +462,7 @@ def _kept_vdv(session: Any) -> float:
     subject received counts, whether the trial was kept or not."""
     if session is None:
         return 0.0
-    from analysis.trials import guard_readings
+    from analysis.exposure import guard_readings
 
     guard, carried = guard_readings(session.events, session.metadata)
     return max(guard, carried) if math.isfinite(guard) else carried

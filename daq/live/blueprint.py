@@ -18,6 +18,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
+from daq.events import WARN_KINDS, EventKind, Outcome
 from daq.stream import HEAD_PLACEMENTS, PLACEMENTS, Event
 
 #: Timeline of every live entity: session-clock time as a duration.
@@ -44,6 +45,13 @@ LOCATIONS: tuple[str, ...] = ("head", *HEAD_PLACEMENTS)
 Rgb = tuple[int, int, int]
 
 #: One colour per placement, everywhere (Okabe–Ito palette: tells apart with colour blindness).
+#: the plot box in scene units (the view's y axis points down; the transform flips it)
+BOX_W, BOX_H = 100.0, 50.0
+#: what the view shows, scene units: the box with room for the tick labels below and left,
+#: the title above and the legend on the right (panels are wider than tall at both sizes)
+PLOT_BOUNDS: dict[str, tuple[float, float]] = {"x_range": (-11.0, 133.0),
+                                               "y_range": (-7.0, 62.0)}
+
 COLORS: dict[str, Rgb] = {
     "head": (230, 159, 0),  # orange: the study's head STHT, the number that matters
     "forehead": (86, 180, 233),  # sky blue
@@ -74,7 +82,6 @@ EXPOSURE_SERIES: dict[str, tuple[str, str, str]] = {
 }
 
 #: Event kinds shown as warnings in the event log (besides aborted and invalid outcomes).
-WARN_KINDS = frozenset({"warning", "abort", "skip", "redo", "override"})
 
 
 def trial_label(posture: str | None, frequency_hz: float | None, repeat: int | None) -> str:
@@ -94,7 +101,7 @@ def event_line(ev: Event, t_s: float | None = None) -> tuple[str, bool] | None:
     given: the log's own time column is cut short in a narrow panel) and whether it is a
     warning; None for an exposure reading (about once a second during holds: plotted under
     EXPOSURE, not logged)."""
-    if ev.kind == "exposure":
+    if ev.kind == EventKind.EXPOSURE:
         return None
     words = [] if t_s is None else [clock_text(t_s)]
     words.append(ev.kind)
@@ -104,7 +111,8 @@ def event_line(ev: Event, t_s: float | None = None) -> tuple[str, bool] | None:
         words.append(ev.outcome)
     if ev.message:
         words.append(f"— {ev.message}")
-    return " ".join(words), ev.kind in WARN_KINDS or ev.outcome in ("aborted", "invalid")
+    warn = ev.kind in WARN_KINDS or ev.outcome in (Outcome.ABORTED, Outcome.INVALID)
+    return " ".join(words), warn
 
 
 def exposure_values(ev: Event) -> dict[str, float]:
@@ -185,7 +193,6 @@ def curve_view(plot: str, name: str) -> rrb.Spatial2DView:
     points and lines that follow the time cursor, which a bar chart or a time series cannot
     do over a frequency axis. The view's origin is the plot's parent, so that the plot's own
     transform (data units to the plot box) applies."""
-    from daq.live.curves import PLOT_BOUNDS
 
     parent = plot.rsplit("/", 1)[0] or "/"
     return rrb.Spatial2DView(origin=parent, contents=[f"{plot}/**"], name=name,
