@@ -22,24 +22,30 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from daq.sim.world import InjectedFault
+
+class FaultLike(Protocol):
+    """What a fault of the world (``daq.sim.world.InjectedFault``) carries."""
+
+    kind: str
+    placement: str
+    t_ns: int
+    params: dict[str, Any]
 
 RIG_FAULT_KINDS = ("tap", "loose", "seat_decoupled", "noisy", "upside_down", "drift", "silent")
 #: rig faults that act on the bytes (the device applies them), not on the physics
 DEVICE_RIG_FAULTS = ("drift", "silent")
 
 
-def _param(f: InjectedFault, key: str, default: float) -> float:
+def _param(f: FaultLike, key: str, default: float) -> float:
     return float(f.params.get(key, default))
 
 
-def vertical_g(faults: Sequence[InjectedFault], placement: str, t_ns: NDArray[np.int64],
+def vertical_g(faults: Sequence[FaultLike], placement: str, t_ns: NDArray[np.int64],
                vertical: NDArray[np.float64]) -> NDArray[np.float64]:
     """The vertical specific force (g, gravity included) of ``placement`` with taps and a loose
     patch applied."""
@@ -62,7 +68,7 @@ def vertical_g(faults: Sequence[InjectedFault], placement: str, t_ns: NDArray[np
     return out
 
 
-def seat_follows(faults: Sequence[InjectedFault], t_ns: NDArray[np.int64],
+def seat_follows(faults: Sequence[FaultLike], t_ns: NDArray[np.int64],
                  amp_g: NDArray[np.float64],
                  phase: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The seat's drive amplitude (g) and phase (rad) with a ``seat_decoupled`` fault applied."""
@@ -75,7 +81,7 @@ def seat_follows(faults: Sequence[InjectedFault], t_ns: NDArray[np.int64],
     return amp_g, phase
 
 
-def noise_factor(faults: Sequence[InjectedFault], placement: str,
+def noise_factor(faults: Sequence[FaultLike], placement: str,
                  t_ns: NDArray[np.int64]) -> NDArray[np.float64] | float:
     """What the part's noise is multiplied by at times ``t_ns`` (1.0 without a ``noisy``)."""
     factor: NDArray[np.float64] | float = 1.0
@@ -96,7 +102,7 @@ def turned_over(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
-def extra_latency_ns(faults: Sequence[InjectedFault],
+def extra_latency_ns(faults: Sequence[FaultLike],
                      t_ns: NDArray[np.int64] | int) -> NDArray[np.int64] | int:
     """The link delay a ``drift`` fault adds to bytes generated at ``t_ns``, ns."""
     extra: NDArray[np.int64] | int = 0
