@@ -154,7 +154,7 @@ def _run(rig_text: str, spec: Any, target: Path, *, yes: bool, frequency: float,
     from protocols.check.procedure import CheckOptions, RigCheck
 
     clock: Clock = SimulatedClock(0) if spec.simulated else SystemClock()
-    opts = CheckOptions(frequency_hz=frequency, still_s=still_s)
+    opts = CheckOptions(frequency_hz=frequency, still_s=still_s, unattended=yes)
     try:
         rig, exciter, tap = open_check(rig_text, spec, clock, opts, faults)
     except (RigError, OSError, ValueError) as exc:

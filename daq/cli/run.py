@@ -254,15 +254,17 @@ def _load_rig_check(path: Path | None) -> Any:
         raise fail(f"--rig-check: {exc}") from None
 
 
-def _rig_check_record(cert: Any, path: Path | None, rig_md: dict[str, str]) -> dict[str, str]:
+def rig_check_record(cert: Any, path: Path | None, rig_md: dict[str, str], *,
+                     simulated: bool) -> dict[str, str]:
     """The session's ``rig_check`` metadata, after warning on stderr about what is wrong with
-    the certificate (missing, failed, old, other sensors)."""
+    the certificate (failed, old, other sensors; missing, on a real rig: a simulated rig has
+    no sensors to check, and its sessions record the missing certificate all the same)."""
     from protocols.check.certificate import assess, metadata
 
     devices = {k.removesuffix(".device_id"): v for k, v in rig_md.items()
                if k.endswith(".device_id")}
     warnings = assess(cert, devices)
-    for w in warnings:
+    for w in warnings if cert is not None or not simulated else []:
         typer.echo(f"warning: rig check: {w}", err=True)
     return metadata(cert, path, warnings)
 
@@ -389,7 +391,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
             rig=rig.metadata(), software=_software_version(),
             simulation=world.truth() if world is not None else None, subject=subject_info)
-        md["rig_check"] = _rig_check_record(*rig_check, md["rig"])
+        md["rig_check"] = rig_check_record(*rig_check, md["rig"], simulated=world is not None)
         carried = _kept_vdv(session)
         if session is not None:
             md["session"]["resumed_from"] = str(session.path)

@@ -28,6 +28,7 @@ from daq.clock import Clock
 from daq.stream import HEAD_PLACEMENTS as HEAD
 from daq.stream import PLACEMENTS, SampleBatch
 from daq.wit import commands as cmd
+from daq.wit.device import device_id_text
 from protocols.check import measure as m
 from protocols.check.limits import LIMITS, limit, phase_deg_to_ms, sync_budget_ms
 from protocols.exciter import Exciter
@@ -113,6 +114,9 @@ class CheckOptions:
     tap_s: float = 15.0  #: the tap window, s
     drive_s: float = 10.0  #: the drive record, s
     identity_s: float = 3.0  #: the stream watched before the registers are read, s
+    #: prompts are answered without the operator (--yes): a hand-set motor gets time to start
+    unattended: bool = False
+    manual_start_s: float = 15.0  #: that time, s
     #: expected gravity axis per placement (e.g. "-z", or a unit vector); None: not checked
     gravity: dict[str, Any] = field(default_factory=dict)
     #: expected device id per placement (24 hex digits); None: not checked
@@ -239,6 +243,7 @@ class RigCheck:
         except TransportError:
             found = None
         fig["device_id"] = found
+        fig["serial_number"] = device_id_text(found) if found else None
         want = self.opt.device_ids.get(p)
         fig["expected_device_id"] = want
         if rr is None and ver is None and found is None:
@@ -441,7 +446,12 @@ class RigCheck:
         if not self._go_on(q + ", n to stop)"):
             return st
         self.exciter.start()
-        self._collect(MOTOR_SETTLE_S)
+        settle = MOTOR_SETTLE_S
+        if self.exciter.manual and self.opt.unattended:
+            self.prompter.say(f"Start the motor at {f_cmd:g} Hz now: the drive is measured in "
+                              f"{self.opt.manual_start_s + MOTOR_SETTLE_S:g} s.")
+            settle += self.opt.manual_start_s
+        self._collect(settle)
         recs = self._collect(self.opt.drive_s)
         self.exciter.stop()
         if self.exciter.manual:

@@ -188,8 +188,10 @@ def test_run_stores_the_certificate_and_warns_without_one(nominal_cert: Path,
     out2 = tmp_path / "without.mcap"
     res = runner.invoke(app, [*base, "--out", str(out2)])
     assert res.exit_code == 0, res.output
-    assert "warning: rig check: no rig check given" in res.output
-    assert open_session(out2).metadata["rig_check"]["status"] == "missing"
+    assert "warning: rig check" not in res.output  # a simulated rig: recorded, not warned
+    md = open_session(out2).metadata["rig_check"]
+    assert md["status"] == "missing"
+    assert md["warnings"].startswith("no rig check given")
 
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
@@ -222,3 +224,13 @@ def test_prompts_wait_for_the_operator_and_n_stops_with_a_certificate(tmp_path: 
     assert cert["stopped"] == "stopped by the operator"
     assert [s["name"] for s in cert["steps"]] == ["identity"]
     assert "Stopped: stopped by the operator" in out.with_suffix(".html").read_text()
+
+
+def test_a_real_rig_without_a_certificate_is_warned_about(capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    from daq.cli.run import rig_check_record
+
+    md = rig_check_record(None, None, {"seat.device_id": "AB" * 12}, simulated=False)
+    assert md["status"] == "missing"
+    assert "warning: rig check: no rig check given (--rig-check CERT.json)" in \
+        capsys.readouterr().err
