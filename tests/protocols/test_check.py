@@ -234,3 +234,21 @@ def test_a_real_rig_without_a_certificate_is_warned_about(capsys: pytest.Capture
     assert md["status"] == "missing"
     assert "warning: rig check: no rig check given (--rig-check CERT.json)" in \
         capsys.readouterr().err
+
+
+@pytest.mark.slow  # a recorded session and its whole report: ~10 s
+def test_the_session_report_shows_the_rig_check(nominal_cert: Path, tmp_path: Path) -> None:
+    from analysis.cli import app as analyze
+    from tests.protocols.test_run_sim import SHORT
+
+    proto = tmp_path / "short.toml"
+    proto.write_text(SHORT)
+    session = tmp_path / "s.mcap"
+    res = runner.invoke(app, ["run", str(proto), "--rig", "sim", "--subject", "S01", "--fast",
+                              "--out", str(session), "--rig-check", str(nominal_cert)])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(analyze, ["session", str(session), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert re.search(r"<th>Rig check</th><td>PASS on the simulated rig, made [^<]+ \(identity "
+                     r"pass; still pass; sync pass; drive pass\)</td>", page)
