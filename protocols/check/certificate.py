@@ -242,9 +242,11 @@ _STEP_FIGURES = {
                        f"between any two sensors ({f.get('budget_deg_at_5hz', 0):g}° at 5 Hz); "
                        f"worst spread {f.get('worst_spread_ms', math.nan):.3f} ms"),
     "drive": lambda f: (f"commanded {f.get('commanded_hz', math.nan):g} Hz, plate "
-                        f"{f.get('plate_hz', math.nan):.3f} Hz, "
-                        f"{f.get('plate_amplitude_g', math.nan):.3f} g; the runner would "
-                        f"{'lock' if f.get('runner_would_lock') else 'NOT lock'}"),
+                        f"{f['plate_hz']:.3f} Hz, {f['plate_amplitude_g']:.3f} g; the runner "
+                        f"would {'lock' if f.get('runner_would_lock') else 'NOT lock'}"
+                        if "plate_hz" in f else
+                        f"commanded {f.get('commanded_hz', math.nan):g} Hz; the plate's "
+                        "frequency was not measured"),
 }
 
 

@@ -458,6 +458,9 @@ class RigCheck:
             self.prompter.say("Stop the motor now.")
         ok = self._missing(st, recs, 256)
         if "plate" not in ok:
+            for p in ok:
+                st.judge(p, "warn", "not measured: every sensor is compared with the plate, "
+                         "whose record is missing")
             st.close("")
             return st
         f, h_plate, thd = m.drive(recs["plate"], f_cmd)
