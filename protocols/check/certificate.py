@@ -167,7 +167,8 @@ _COLUMNS = {
                  ("checksum_errors", "bad sums"), ("skipped_bytes", "skipped bytes")],
     "still": [("gravity_g", "|g|, g"), ("gravity_axis", "gravity on"),
               ("expected_gravity", "expected"), ("from_expected_deg", "off expected, °"),
-              ("noise_density_ug_rthz", "noise x, y, z µg/√Hz"), ("drops", "drops"),
+              ("noise_density_ug_rthz", "noise x, y, z µg/√Hz"),
+              ("bandwidth_hz", "bandwidth, Hz"), ("drops", "drops"),
               ("gaps", "gaps")],
     "sync": [("taps_seen", "taps seen"), ("offset_ms", "offset, ms"),
              ("worst_offset_ms", "worst, ms"), ("drift_ms_per_min", "drift, ms/min")],
@@ -242,8 +243,10 @@ _STEP_FIGURES = {
                        f"between any two sensors ({f.get('budget_deg_at_5hz', 0):g}° at 5 Hz); "
                        f"worst spread {f.get('worst_spread_ms', math.nan):.3f} ms"),
     "drive": lambda f: (f"commanded {f.get('commanded_hz', math.nan):g} Hz, plate "
-                        f"{f['plate_hz']:.3f} Hz, {f['plate_amplitude_g']:.3f} g; the runner "
-                        f"would {'lock' if f.get('runner_would_lock') else 'NOT lock'}"
+                        f"{f['plate_hz']:.3f} Hz, {f['plate_amplitude_g']:.3f} g; the runner's "
+                        "frequency lock " + (f"locks {f['lock_after_s']:g} s after the start, "
+                                             f"at {f['lock_hz']:.3f} Hz"
+                                             if f.get("runner_would_lock") else "does NOT lock")
                         if "plate_hz" in f else
                         f"commanded {f.get('commanded_hz', math.nan):g} Hz; the plate's "
                         "frequency was not measured"),

@@ -32,6 +32,7 @@ from daq.wit.device import device_id_text
 from protocols.check import measure as m
 from protocols.check.limits import LIMITS, limit, phase_deg_to_ms, sync_budget_ms
 from protocols.exciter import Exciter
+from protocols.lock import FrequencyLock, LockState
 
 VERDICTS = ("pass", "warn", "fail")
 TAPS = 5  #: taps asked for
@@ -316,6 +317,8 @@ class RigCheck:
             nd = m.noise_density_ug(r)
             periods = np.diff(r.t_ns) * r.rate_hz() / 1e9
             drops = self.rig.sensors[p].sample_times.suspected_drops - before[p]
+            ident = next((x for x in self.steps if x.name == "identity"), None)
+            fig["bandwidth_hz"] = ident.sensors.get(p, {}).get("bandwidth_hz") if ident else None
             fig.update({"gravity_g": round(mag, 4), "gravity_vector": [round(float(v), 4)
                                                                        for v in g],
                         "gravity_axis": axis, "off_axis_deg": round(off, 1),
@@ -446,12 +449,13 @@ class RigCheck:
         if not self._go_on(q + ", n to stop)"):
             return st
         self.exciter.start()
+        started_ns = self.clock.now_ns()
         settle = MOTOR_SETTLE_S
         if self.exciter.manual and self.opt.unattended:
             self.prompter.say(f"Start the motor at {f_cmd:g} Hz now: the drive is measured in "
                               f"{self.opt.manual_start_s + MOTOR_SETTLE_S:g} s.")
             settle += self.opt.manual_start_s
-        self._collect(settle)
+        settling = self._collect(settle)
         recs = self._collect(self.opt.drive_s)
         self.exciter.stop()
         if self.exciter.manual:
@@ -467,11 +471,19 @@ class RigCheck:
         t0 = int(recs["plate"].t_ns[0])
         ref = m.at_frequency(_from(recs["plate"], t0), f)
         tol = limit("frequency_tol")
+        lock_s, lock_hz = runner_lock(m.Record(
+            np.concatenate([settling["plate"].t_ns, recs["plate"].t_ns]),
+            np.concatenate([settling["plate"].acc, recs["plate"].acc])), f_cmd, started_ns)
         st.figures.update({"plate_hz": round(f, 4), "plate_amplitude_g": round(abs(h_plate), 4),
-                           "runner_would_lock": abs(f - f_cmd) <= tol})
+                           "runner_would_lock": lock_s is not None,
+                           "lock_after_s": None if lock_s is None else round(lock_s, 2),
+                           "lock_hz": None if lock_hz is None else round(lock_hz, 4)})
         if abs(f - f_cmd) > tol:
             st.judge("plate", "fail", f"runs at {f:.2f} Hz, not the {f_cmd:g} Hz commanded: the "
                      f"runner would not lock (±{tol:g} Hz). Check the motor's speed setting")
+        elif lock_s is None:
+            st.judge("plate", "fail", f"the runner's frequency lock did not lock on {f_cmd:g} Hz "
+                     "within the drive step: an unsteady motor speed?")
         for p in ok:
             fig = st.sensors[p]
             h = m.at_frequency(_from(recs[p], t0), f)
@@ -530,6 +542,25 @@ class RigCheck:
         if self.stopped or len(self.steps) < 4:
             return "fail"
         return worst([s.verdict for s in self.steps])
+
+
+def runner_lock(plate: m.Record, f_cmd: float, started_ns: int) -> tuple[float | None,
+                                                                      float | None]:
+    """The runner's own frequency lock (``protocols/lock.py``) on the plate's record from the
+    motor's start: (seconds until it locks, the frequency it locked on), or Nones."""
+    lock = FrequencyLock(f_cmd, limit("frequency_tol"), 30.0, started_ns)
+    acc = plate.acc.T.astype(np.float32)
+    fed, t = 0, lock.deadline_ns
+    while plate.n and t <= int(plate.t_ns[-1]):
+        upto = int(np.searchsorted(plate.t_ns, t, side="right"))
+        if upto > fed:
+            lock.add(plate.t_ns[fed:upto], acc[:, fed:upto])
+            fed = upto
+        step = lock.step(t)
+        if step.state == LockState.LOCKED:
+            return (t - started_ns) / 1e9, step.measured_hz
+        t = lock.deadline_ns
+    return None, None
 
 
 def _stats(sensor: Any) -> dict[str, Any]:

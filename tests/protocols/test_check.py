@@ -252,3 +252,32 @@ def test_the_session_report_shows_the_rig_check(nominal_cert: Path, tmp_path: Pa
     page = (tmp_path / "out" / "report.html").read_text()
     assert re.search(r"<th>Rig check</th><td>PASS on the simulated rig, made [^<]+ \(identity "
                      r"pass; still pass; sync pass; drive pass\)</td>", page)
+
+
+def test_a_motor_at_another_speed_fails_the_drive_step() -> None:
+    class Off:
+        """The simulated motor, set half a hertz fast."""
+
+        manual = False
+
+        def __init__(self, inner: Any) -> None:
+            self.inner = inner
+
+        def set_frequency(self, hz: float) -> None:
+            self.inner.set_frequency(hz + 0.5)
+
+        def start(self) -> None:
+            self.inner.start()
+
+        def stop(self) -> None:
+            self.inner.stop()
+
+    clock = SimulatedClock(0)
+    opts = CheckOptions(still_s=3.0, tap_s=12.0, drive_s=3.0, identity_s=1.0)
+    rig, exciter, tap = open_check("sim", parse_rig_spec("sim"), clock, opts, [])
+    with rig:
+        steps = RigCheck(rig, clock, Off(exciter), Quiet(), opts, tap=tap).run()
+    drive = steps[3]
+    assert drive.verdict == "fail"
+    assert drive.reason.startswith("plate: runs at 4.50 Hz, not the 4 Hz commanded")
+    assert drive.figures["runner_would_lock"] is False
