@@ -105,6 +105,7 @@ def test_one_failed_step_fails_the_command_with_its_reason(tmp_path: Path) -> No
 @pytest.mark.parametrize(("fault", "step", "words"), [
     (("seat", "wrong_baud", {}), "identity", "seat: bytes arrive"),
     (("plate", "silent", {}), "identity", "plate: silent"),
+    (("forehead", "disconnect", {}), "identity", "forehead: disconnected"),
     (("backhead", "upside_down", {}), "still", "backhead: upside down"),
     (("plate", "noisy", {"factor": 10.0}), "still", "plate: noise"),
     (("forehead", "drift", {"ms_per_min": 3.0}), "sync", "forehead: its clock drifts"),
@@ -119,7 +120,7 @@ def test_each_fault_fails_its_step_with_its_reason(fault: tuple[str, str, dict[s
     assert steps[step].reason.startswith(words), steps[step].reason
     before = list(steps)[:list(steps).index(step)]
     assert all(steps[s].verdict == "pass" for s in before), [steps[s].reason for s in before]
-    if fault[1] not in ("wrong_baud", "silent"):  # a sensor that sends nothing fails them all
+    if fault[1] not in ("wrong_baud", "silent", "disconnect"):  # no samples: every step fails
         after = list(steps)[list(steps).index(step) + 1:]
         assert all(steps[s].verdict == "pass" for s in after), [steps[s].reason for s in after]
 
