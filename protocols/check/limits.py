@@ -70,6 +70,10 @@ _ROWS = (
     Limit("taps_min", 3.0, "taps",
           "taps every sensor must see for the offsets to count",
           "our assumption: three agree or show the odd one"),
+    Limit("plate_moving", 0.002, "g r.m.s.",
+          "the plate's vertical acceleration in the drive step below this: not moving: fail",
+          "the study's drive (3 mm) gives 8.5-213 mg r.m.s. at 1-5 Hz; a part's noise at rest "
+          "is under 1 mg r.m.s. (the simulator's: 0.7 mg)"),
     Limit("frequency_tol", 0.1, "Hz",
           "plate frequency off the commanded one by more: the runner would not lock: fail",
           "the protocols' frequency_tolerance_hz default (protocols/definition.py)"),

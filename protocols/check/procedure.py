@@ -345,7 +345,11 @@ class RigCheck:
             st.judge(p, "pass", f"1 g on {axis}, {max(nd):.0f} µg/√Hz")
         st.figures["noise_limit_ug_rthz"] = limit("noise_density")
         st.series["psd"] = psd
-        st.close("all four at rest read 1 g on the expected axis, with the noise of their class")
+        axes = ("on the axis the rig file expects" if len(self.opt.gravity) == len(self.placements)
+                else "(the rig file names no gravity axis for "
+                f"{', '.join(p for p in self.placements if p not in self.opt.gravity)}: an "
+                "upside-down patch would go unnoticed)")
+        st.close(f"all four at rest read 1 g {axes}, with the noise of their class")
         return st
 
     def _orientation(self, p: str, u: m.FloatArray, axis: str, fig: dict[str, Any],
@@ -465,6 +469,13 @@ class RigCheck:
             for p in ok:
                 st.judge(p, "warn", "not measured: every sensor is compared with the plate, "
                          "whose record is missing")
+            st.close("")
+            return st
+        moving = float(np.std(recs["plate"].vertical_g()))
+        st.figures["plate_rms_g"] = round(moving, 5)
+        if moving < limit("plate_moving"):
+            st.judge("plate", "fail", f"does not move ({1000 * moving:.1f} mg r.m.s.): "
+                     f"is the motor running at {f_cmd:g} Hz?")
             st.close("")
             return st
         f, h_plate, thd = m.drive(recs["plate"], f_cmd)

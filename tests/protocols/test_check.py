@@ -282,3 +282,27 @@ def test_a_motor_at_another_speed_fails_the_drive_step() -> None:
     assert drive.verdict == "fail"
     assert drive.reason.startswith("plate: runs at 4.50 Hz, not the 4 Hz commanded")
     assert drive.figures["runner_would_lock"] is False
+
+
+def test_a_plate_that_does_not_move_fails_the_drive_step() -> None:
+    class Dead:
+        """A motor that never turns."""
+
+        manual = False
+
+        def set_frequency(self, hz: float) -> None:
+            pass
+
+        def start(self) -> None:
+            pass
+
+        def stop(self) -> None:
+            pass
+
+    clock = SimulatedClock(0)
+    opts = CheckOptions(still_s=3.0, tap_s=12.0, drive_s=3.0, identity_s=1.0)
+    rig, _, tap = open_check("sim", parse_rig_spec("sim"), clock, opts, [])
+    with rig:
+        steps = RigCheck(rig, clock, Dead(), Quiet(), opts, tap=tap).run()
+    assert steps[3].verdict == "fail"
+    assert steps[3].reason.startswith("plate: does not move")
