@@ -92,15 +92,18 @@ def angle_deg(a: FloatArray, b: FloatArray) -> float:
 
 
 def noise_density_ug(rec: Record, band_hz: tuple[float, float] = NOISE_BAND_HZ) -> list[float]:
-    """Noise density of each axis at rest, µg/√Hz: the median of its Welch spectrum over
-    ``band_hz`` (under the part's low-pass, above drift)."""
+    """Noise density of each axis at rest, µg/√Hz: the mean of its Welch spectrum over
+    ``band_hz`` (under the part's low-pass, above drift). The mean, not the median: a bin of a
+    short record is a chi-square of few degrees of freedom, whose median lies ~30 % below its
+    mean (a 3 s record read 1250 for the simulator's 1500 µg/√Hz)."""
     fs = rec.rate_hz()
     if not rec.n or not math.isfinite(fs) or rec.n < fs:
         return [math.nan] * 3
-    nper = min(rec.n, int(4 * fs))
+    # 1 s segments: many averages (a 10 s record: 19), and 1 Hz bins are enough for a floor
+    nper = min(rec.n, int(fs))
     f, p = signal.welch(rec.acc, fs=fs, nperseg=nper, axis=0, detrend="linear")
     sel = (f >= band_hz[0]) & (f <= band_hz[1])
-    return [float(np.sqrt(np.median(p[sel, i])) * 1e6) for i in range(3)]
+    return [float(np.sqrt(np.mean(p[sel, i])) * 1e6) for i in range(3)]
 
 
 def psd_ug(rec: Record) -> tuple[FloatArray, FloatArray]:

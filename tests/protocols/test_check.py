@@ -306,3 +306,16 @@ def test_a_plate_that_does_not_move_fails_the_drive_step() -> None:
         steps = RigCheck(rig, clock, Dead(), Quiet(), opts, tap=tap).run()
     assert steps[3].verdict == "fail"
     assert steps[3].reason.startswith("plate: does not move")
+
+
+def test_the_figures_are_what_the_simulator_injected() -> None:
+    steps, _ = check(("backhead", "drift", {"ms_per_min": 3.0}),
+                     ("seat", "seat_decoupled", {"gain": 0.8, "lag_deg": 10.0}),
+                     ("plate", "noisy", {"factor": 10.0}))
+    assert steps["sync"].sensors["backhead"]["drift_ms_per_min"] == pytest.approx(3.0, rel=0.1)
+    seat = steps["drive"].sensors["seat"]
+    assert seat["gain_vs_plate"] == pytest.approx(0.8, abs=0.01)
+    assert seat["phase_vs_plate_deg"] == pytest.approx(-10.0, abs=0.5)
+    # the simulator's part: 150 µg/√Hz; ten times it
+    nd = steps["still"].sensors["plate"]["noise_density_ug_rthz"]
+    assert sum(nd) / 3 == pytest.approx(1500, rel=0.15)
