@@ -254,6 +254,21 @@ def _load_rig_check(path: Path | None) -> Any:
         raise fail(f"--rig-check: {exc}") from None
 
 
+def _device_ids(rig: Any, rig_md: dict[str, str], cert: Any) -> dict[str, str]:
+    """The rig's device ids as its metadata names them; with a certificate to compare, the
+    ids the rig file does not name are read from the sensors (a few register reads)."""
+    from daq.transports import TransportError
+
+    ids = {k: v for k, v in rig_md.items() if k.endswith(".device_id")}
+    if cert is None:
+        return ids
+    for p, sensor in rig.sensors.items():
+        if f"{p}.device_id" not in ids:
+            with contextlib.suppress(TransportError):
+                ids[f"{p}.device_id"] = sensor.device.read_device_id()
+    return ids
+
+
 def rig_check_record(cert: Any, path: Path | None, rig_md: dict[str, str], *,
                      simulated: bool) -> dict[str, str]:
     """The session's ``rig_check`` metadata, after warning on stderr about what is wrong with
@@ -391,7 +406,8 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
             proto, plan, session_id=uuid.uuid4().hex[:12], operator=operator, notes=notes,
             rig=rig.metadata(), software=_software_version(),
             simulation=world.truth() if world is not None else None, subject=subject_info)
-        md["rig_check"] = rig_check_record(*rig_check, md["rig"], simulated=world is not None)
+        md["rig_check"] = rig_check_record(*rig_check, _device_ids(rig, md["rig"], rig_check[0]),
+                                           simulated=world is not None)
         carried = _kept_vdv(session)
         if session is not None:
             md["session"]["resumed_from"] = str(session.path)
