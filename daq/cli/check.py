@@ -16,7 +16,8 @@ import typer
 from daq.cli_errors import check_new_file, fail
 
 FAULT_HELP = (
-    "Simulated rig only: a fault to inject, PLACEMENT:KIND[@AT_S][:KEY=VALUE,...], e.g. "
+    "Simulated rig only: a fault to inject, PLACEMENT:KIND, PLACEMENT:KIND@AT_S or "
+    "PLACEMENT:KIND@AT_S:KEY=VALUE,... (AT_S: seconds from the start), e.g. "
     "seat:wrong_baud, plate:silent, forehead:upside_down, backhead:drift:ms_per_min=3, "
     "seat:seat_decoupled, plate:noisy:factor=10, plate:loose. Repeatable.")
 #: the host-side speed a ``wrong_baud`` fault opens the port at
