@@ -15,6 +15,7 @@ from scipy import signal
 
 from daq.dsp.signals import drive_frequency, lockin_complex
 from daq.stream import SampleBatch
+from protocols.lock import FrequencyLock, LockState
 
 FloatArray = NDArray[np.float64]
 #: the band over which the noise density is read (under the part's low-pass), Hz
@@ -158,3 +159,22 @@ def at_frequency(rec: Record, f_hz: float) -> complex:
     """Complex amplitude (g) of the vertical acceleration at ``f_hz``, on the record's own
     sample times from the session clock's zero (so two records' phases compare)."""
     return lockin_complex(rec.vertical_g(), rec.t_ns / 1e9, f_hz)
+
+
+def runner_lock(plate: Record, f_cmd: float, tolerance_hz: float,
+                started_ns: int) -> tuple[float | None, float | None]:
+    """The runner's own frequency lock (``protocols/lock.py``) on the plate's record from the
+    motor's start: (seconds until it locks, the frequency it locked on), or Nones."""
+    lock = FrequencyLock(f_cmd, tolerance_hz, 30.0, started_ns)
+    acc = plate.acc.T.astype(np.float32)
+    fed, t = 0, lock.deadline_ns
+    while plate.n and t <= int(plate.t_ns[-1]):
+        upto = int(np.searchsorted(plate.t_ns, t, side="right"))
+        if upto > fed:
+            lock.add(plate.t_ns[fed:upto], acc[:, fed:upto])
+            fed = upto
+        step = lock.step(t)
+        if step.state == LockState.LOCKED:
+            return (t - started_ns) / 1e9, step.measured_hz
+        t = lock.deadline_ns
+    return None, None

@@ -32,7 +32,6 @@ from daq.wit.device import device_id_text
 from protocols.check import measure as m
 from protocols.check.limits import LIMITS, limit, phase_deg_to_ms, sync_budget_ms
 from protocols.exciter import Exciter
-from protocols.lock import FrequencyLock, LockState
 
 VERDICTS = ("pass", "warn", "fail")
 TAPS = 5  #: taps asked for
@@ -482,9 +481,10 @@ class RigCheck:
         t0 = int(recs["plate"].t_ns[0])
         ref = m.at_frequency(_from(recs["plate"], t0), f)
         tol = limit("frequency_tol")
-        lock_s, lock_hz = runner_lock(m.Record(
+        lock_s, lock_hz = m.runner_lock(m.Record(
             np.concatenate([settling["plate"].t_ns, recs["plate"].t_ns]),
-            np.concatenate([settling["plate"].acc, recs["plate"].acc])), f_cmd, started_ns)
+            np.concatenate([settling["plate"].acc, recs["plate"].acc])), f_cmd,
+            limit("frequency_tol"), started_ns)
         st.figures.update({"plate_hz": round(f, 4), "plate_amplitude_g": round(abs(h_plate), 4),
                            "runner_would_lock": lock_s is not None,
                            "lock_after_s": None if lock_s is None else round(lock_s, 2),
@@ -553,25 +553,6 @@ class RigCheck:
         if self.stopped or len(self.steps) < 4:
             return "fail"
         return worst([s.verdict for s in self.steps])
-
-
-def runner_lock(plate: m.Record, f_cmd: float, started_ns: int) -> tuple[float | None,
-                                                                      float | None]:
-    """The runner's own frequency lock (``protocols/lock.py``) on the plate's record from the
-    motor's start: (seconds until it locks, the frequency it locked on), or Nones."""
-    lock = FrequencyLock(f_cmd, limit("frequency_tol"), 30.0, started_ns)
-    acc = plate.acc.T.astype(np.float32)
-    fed, t = 0, lock.deadline_ns
-    while plate.n and t <= int(plate.t_ns[-1]):
-        upto = int(np.searchsorted(plate.t_ns, t, side="right"))
-        if upto > fed:
-            lock.add(plate.t_ns[fed:upto], acc[:, fed:upto])
-            fed = upto
-        step = lock.step(t)
-        if step.state == LockState.LOCKED:
-            return (t - started_ns) / 1e9, step.measured_hz
-        t = lock.deadline_ns
-    return None, None
 
 
 def _stats(sensor: Any) -> dict[str, Any]:
