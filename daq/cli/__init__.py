@@ -9,7 +9,7 @@ from __future__ import annotations
 import typer
 
 from daq import cli_errors
-from daq.cli import decode, devices, live, run, session, simdevice
+from daq.cli import check, decode, devices, live, run, session, simdevice
 
 app = typer.Typer(
     name="daq",
@@ -19,7 +19,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-for _module in (devices, simdevice, decode, session, run, live):
+for _module in (devices, simdevice, decode, session, run, check, live):
     _module.register(app)
 
 

@@ -25,13 +25,23 @@ REG_CLOCK = 0x30
 REG_BATTERY = 0x64
 REG_UNLOCK = 0x69
 REG_DEVICE_ID = 0x7F
+# Registers the vendor's own software reads (docs/witmotion.md "Sources and disagreements").
+REG_ORIENT = 0x23
+REG_AXIS6 = 0x24
+REG_VERSION_HIGH = 0x2F  #: the version's high word (named CCBW in one register map: D12)
+REG_MAG = 0x3A  #: HX, HY, HZ
+REG_TEMP = 0x40  #: centi-degrees C
+REG_QUATERNION = 0x51
+REG_BATVAL = 0x5C  #: battery on serial parts (untested); BLE parts answer at 0x64 (D13)
+REG_MAGSENSOR = 0x72  #: magnetometer type, for the µT scale
 
 UNLOCK_VALUE = 0xB588
 
-#: Output rate (Hz) -> RRATE code. 125 Hz is code 0x0A (reads as 200 Hz on some parts).
+#: Output rate (Hz) -> RRATE code. Code 0x0A (125 Hz) is left out: the vendor's register map
+#: marks it "only WT931" (docs/witmotion.md D11). No code exists above 200 Hz.
 RRATE_CODES: dict[float, int] = {
     0.2: 0x01, 0.5: 0x02, 1.0: 0x03, 2.0: 0x04, 5.0: 0x05, 10.0: 0x06,
-    20.0: 0x07, 50.0: 0x08, 100.0: 0x09, 125.0: 0x0A, 200.0: 0x0B,
+    20.0: 0x07, 50.0: 0x08, 100.0: 0x09, 200.0: 0x0B,
 }
 RRATE_SINGLE = 0x0C
 RRATE_OFF = 0x0D
@@ -158,3 +168,13 @@ def parse_commands(data: bytes) -> tuple[list[RegisterWrite], bytes]:
 
 def _keys(table: dict[float, int] | dict[int, int]) -> str:
     return ", ".join(f"{k:g}" for k in table)
+
+
+def firmware_version(low: int, high: int) -> str:
+    """The firmware version as the vendor's software shows it, from registers 0x2E (``low``)
+    and 0x2F (``high``): ``a.b.c`` when bit 31 of ``high << 16 | low`` is set, else ``low`` in
+    decimal (docs/witmotion.md "Sources and disagreements", S8)."""
+    v = (high & 0xFFFF) << 16 | (low & 0xFFFF)
+    if v >> 31:
+        return f"{(v >> 14) & 0x1FFFF}.{(v >> 8) & 0x3F}.{v & 0xFF}"
+    return str(low & 0xFFFF)
