@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import json
+import sys
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING, BinaryIO
 
 import typer
 
@@ -12,19 +18,88 @@ from daq.wit.decoder import Decoder
 from daq.wit.frames import Frames
 from daq.wit.units import GYRO_FULL_SCALE_DPS_DEFAULT
 
+if TYPE_CHECKING:
+    import pyarrow as pa
+
 _CHUNK_BYTES = 1 << 20
+_BATCH_ROWS = 1 << 20  # rows per table written: ~200 MB of columns at a time
 _MCAP_MAGIC = b"\x89MCAP"
 
 
-def decode_file(path: Path, gyro_full_scale_dps: float) -> tuple[Frames, Decoder]:
-    """Decode a whole raw capture file, reading it in 1 MiB chunks."""
+def decode_file(
+    path: Path, gyro_full_scale_dps: float, *, keep_frames: bool = True
+) -> tuple[list[Frames], Decoder]:
+    """Decode a whole raw capture file, reading it in 1 MiB chunks: the frames of each read.
+
+    ``keep_frames=False`` counts only (``--stats``): no frames are kept, and memory stays
+    at one read whatever the file's size.
+    """
     dec = Decoder(gyro_full_scale_dps)
     parts = []
     with path.open("rb") as fh:
         while chunk := fh.read(_CHUNK_BYTES):
-            parts.append(dec.feed(chunk).frames)
-    parts.append(dec.flush().frames)
-    return Frames.concat(parts), dec
+            frames = dec.feed_frames(chunk)
+            if keep_frames:
+                parts.append(frames)
+    last = dec.feed_frames(b"", final=True)
+    return ([*parts, last] if keep_frames else []), dec
+
+
+def _tables(parts: list[Frames], types: list[int]) -> Iterator[pa.Table]:
+    """The frame table in Arrow tables of about ``_BATCH_ROWS`` rows, one schema: each built
+    in a second thread while the one before it is written (both release the GIL)."""
+
+    def batches() -> Iterator[list[Frames]]:
+        group: list[Frames] = []
+        rows = 0
+        for part in parts:
+            group.append(part)
+            rows += len(part)
+            if rows >= _BATCH_ROWS:
+                yield group
+                group, rows = [], 0
+        if rows or len(group) == len(parts):  # an empty capture: a table of its header
+            yield group
+
+    groups = batches()
+
+    def build() -> pa.Table | None:
+        group = next(groups, None)
+        return None if group is None else Frames.concat(group).to_arrow(types)
+
+    with ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(build)
+        while (table := pending.result()) is not None:
+            pending = pool.submit(build)
+            yield table
+
+
+def write_table(parts: list[Frames], types: list[int], sink: Path | BinaryIO,
+                csv: bool) -> None:
+    """The frame table as CSV (type as text) or Parquet (type dictionary-encoded), via Arrow,
+    a batch of rows at a time; ``types``: the frame types of the whole capture."""
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+    import pyarrow.parquet as pq
+
+    tables = _tables(parts, types)
+    first = next(tables)
+    with contextlib.ExitStack() as stack:
+        if csv:
+            fh = stack.enter_context(sink.open("wb")) if isinstance(sink, Path) else sink
+            # No value of this table needs quotes (Arrow would quote every header name and
+            # every text value): the header is written here, the rows unquoted.
+            fh.write((",".join(first.column_names) + "\n").encode())
+            text = first.schema.set(1, pa.field("type", pa.string()))
+            options = pa_csv.WriteOptions(include_header=False, quoting_style="none")
+            writer = stack.enter_context(pa_csv.CSVWriter(fh, text, write_options=options))
+            for table in itertools.chain((first,), tables):
+                writer.write_table(table.cast(text))
+        else:  # the values are not worth a dictionary: only the type is one
+            writer = stack.enter_context(pq.ParquetWriter(sink, first.schema,
+                                                          use_dictionary=["type"]))
+            for table in itertools.chain((first,), tables):
+                writer.write_table(table)
 
 
 def decode(
@@ -59,31 +134,30 @@ def decode(
                 f"{file} is an MCAP session file, not a raw capture; "
                 "replay its raw channel with replay:// instead"
             )
-        frames, dec = decode_file(file, gyro_fs)
+        parts, dec = decode_file(file, gyro_fs, keep_frames=out is not None or not stats)
     except OSError as exc:
         raise fail(f"cannot read {file}: {exc.strerror or exc}") from exc
 
-    if len(frames) == 0 and dec.stats.bytes_seen > 0:
+    if dec.stats.frames == 0 and dec.stats.bytes_seen > 0:
         typer.echo(
             f"warning: no valid WIT frame in {dec.stats.bytes_seen} bytes "
             "(wrong file, or a capture at the wrong baud rate?)",
             err=True,
         )
-    table = frames.to_pandas()
+    types = sorted(dec.stats.frames_by_type)
     if out is not None:
         try:  # under a temporary name, moved into place when complete
             with staged_file(out) as tmp:
-                if out.suffix.lower() == ".csv":
-                    table.to_csv(tmp, index=False)
-                else:
-                    table.to_parquet(tmp, index=False)
+                write_table(parts, types, tmp, csv=out.suffix.lower() == ".csv")
         except OSError as exc:
             raise fail(f"cannot write {out}: {os_error_text(exc)}; nothing was written",
                        code=1) from exc
     if stats:
         typer.echo(json.dumps(dec.stats.as_dict()))
     elif out is None:
-        typer.echo(table.to_csv(index=False), nl=False)
+        sys.stdout.flush()
+        write_table(parts, types, sys.stdout.buffer, csv=True)
+        sys.stdout.buffer.flush()
 
 
 def register(app: typer.Typer) -> None:

@@ -114,9 +114,31 @@ class Decoder:
         """End of stream: decide what was waiting for more bytes (the rest counts as skipped)."""
         return self._run(np.zeros(0, dtype=np.uint8), final=True)
 
+    def feed_frames(self, data: bytes, final: bool = False) -> Frames:
+        """``feed`` (``final``: then ``flush``) for the frames and counters alone.
+
+        No sample rows or register replies are made (``daq decode`` needs neither), so a
+        decoder fed this way is for frames only: do not mix it with ``feed``.
+        """
+        self.stats.bytes_seen += len(data)
+        return self._frames(np.frombuffer(data, dtype=np.uint8), final)[0]
+
     # ---- internals
 
     def _run(self, new: NDArray[np.uint8], final: bool) -> Decoded:
+        frames, counts, lattice = self._frames(new, final)
+        has_replies = bool(counts[TYPE_REPLY] or counts[TYPE_REPLY_BLE])
+        replies = self._replies(frames) if has_replies else []
+        samples = self._samples(frames.type, frames.words, counts, lattice)
+        return Decoded(frames, samples, replies)
+
+    def _frames(
+        self, new: NDArray[np.uint8], final: bool
+    ) -> tuple[Frames, NDArray[np.int64], tuple[int, int] | None]:
+        """Scan the carried and new bytes: the frames, their counts by TYPE, the 0x51 lattice.
+
+        The joined copy of the read, if any, is let go on return (the samples do not need it).
+        """
         buf = np.concatenate((self._carry, new)) if self._carry.size else new
         sc = scan(buf, final, self._prev_std, self._base)
         types, words, cut = sc.types, sc.words, sc.cut
@@ -132,10 +154,7 @@ class Decoder:
             by_type[t] = by_type.get(t, 0) + int(counts[t])
         self._carry = buf[cut:].copy()
         self._base += cut
-        del buf, sc  # a joined copy of the read, if any, is not needed for the samples
-        has_replies = bool(counts[TYPE_REPLY] or counts[TYPE_REPLY_BLE])
-        replies = self._replies(frames) if has_replies else []
-        return Decoded(frames, self._samples(types, words, counts, lattice), replies)
+        return frames, counts, lattice
 
     def _samples(
         self,

@@ -21,6 +21,7 @@ from daq.wit import units
 
 if TYPE_CHECKING:
     import pandas as pd
+    import pyarrow as pa
 
 HEADER = 0x55
 STD_LEN = 11
@@ -131,6 +132,10 @@ _COLUMN_ORDER: tuple[str, ...] = (
 )
 
 
+#: One frame type's rows in a table and its physical values by column.
+_TypeRows = tuple[NDArray[np.intp], dict[str, NDArray[np.float64]]]
+
+
 @dataclass
 class Frames:
     """Every valid frame of one feed, kept raw; physical values are computed on demand."""
@@ -157,37 +162,85 @@ class Frames:
             fs,
         )
 
+    def __getitem__(self, rows: slice) -> Frames:
+        """The frames of a range of rows."""
+        return Frames(self.offset[rows], self.type[rows], self.words[rows],
+                      self.gyro_full_scale_dps)
+
+    def types_present(self) -> list[int]:
+        """The TYPE bytes that occur, in ascending order."""
+        return np.flatnonzero(np.bincount(self.type, minlength=256)).tolist()
+
+    def _columns(self, present: list[int]) -> list[_TypeRows]:
+        """Per frame type of ``present`` its rows and their physical values by column."""
+        fs = self.gyro_full_scale_dps
+        parts = []
+        for t in present:
+            rows = np.flatnonzero(self.type == t)
+            if rows.size:  # only this type's rows and payload words are widened to float64
+                used = N_WORDS if t in PACKET_TYPES else 4
+                parts.append((rows, _physical(t, self.words[rows, :used], fs)))
+        return parts
+
     def values(self) -> dict[str, NDArray[np.float64]]:
         """Physical values by column (NaN where a frame's type has no such value)."""
-        n = len(self)
-        present = set(np.unique(self.type).tolist())
-        names = [c for c in _COLUMN_ORDER if any(c in TYPE_COLUMNS[t] for t in present)]
-        cols = {c: np.full(n, np.nan) for c in names}
-        w = self.words.astype(np.float64)
-        u = self.words.view(np.uint16).astype(np.float64)
-        fs = self.gyro_full_scale_dps
-        for t in present:
-            m = self.type == t
-            for name, v in _physical(t, w[m], u[m], fs).items():
-                cols[name][m] = v
+        present = self.types_present()
+        cols = {c: np.full(len(self), np.nan) for c in value_columns(present)}
+        for rows, vals in self._columns(present):
+            for name, v in vals.items():
+                cols[name][rows] = v
         return cols
+
+    def to_arrow(self, types: list[int] | None = None) -> pa.Table:
+        """The ``daq decode`` table as Arrow: offset, type (dictionary-encoded "0x51", ...),
+        then the physical columns, null where a frame's type has no such value.
+
+        ``types``: the frame types whose columns the table has (default: those present), so
+        that tables of consecutive parts of one capture share a schema. Built with array
+        operations only: no Python object per frame.
+        """
+        import pyarrow as pa
+
+        present = self.types_present() if types is None else sorted(types)
+        n = len(self)
+        lookup = np.zeros(256, dtype=np.int8)
+        lookup[present] = np.arange(len(present), dtype=np.int8)
+        arrays: dict[str, pa.Array] = {
+            "offset": pa.array(self.offset, type=pa.int64()),
+            "type": pa.DictionaryArray.from_arrays(
+                pa.array(lookup[self.type], type=pa.int8()),
+                pa.array([f"0x{t:02X}" for t in present], type=pa.string())),
+        }
+        cols = {c: (np.zeros(n), np.ones(n, dtype=bool)) for c in value_columns(present)}
+        for rows, vals in self._columns(present):
+            for name, v in vals.items():
+                cols[name][0][rows] = v
+                cols[name][1][rows] = False
+        for name, (col, null) in cols.items():
+            arrays[name] = pa.array(col, type=pa.float64(), mask=null)
+        return pa.table(arrays)
 
     def to_pandas(self) -> pd.DataFrame:
         """The ``daq decode`` table: offset, type as "0x51", then physical columns."""
         import pandas as pd
 
-        table: dict[str, object] = {
-            "offset": self.offset,
-            "type": [f"0x{t:02X}" for t in self.type.tolist()],
-        }
+        texts = np.array([f"0x{t:02X}" for t in range(256)], dtype=object)
+        table: dict[str, object] = {"offset": self.offset, "type": texts[self.type]}
         table.update(self.values())
         return pd.DataFrame(table)
 
 
+def value_columns(types: list[int]) -> list[str]:
+    """The physical columns of a table of frames of ``types``, in table order."""
+    return [c for c in _COLUMN_ORDER if any(c in TYPE_COLUMNS.get(t, ()) for t in types)]
+
+
 def _physical(
-    t: int, w: NDArray[np.float64], u: NDArray[np.float64], gyro_fs_dps: float
+    t: int, words: NDArray[np.int16], gyro_fs_dps: float
 ) -> dict[str, NDArray[np.float64]]:
-    """Physical columns of frames of type ``t`` from signed (w) and unsigned (u) words."""
+    """Physical columns of frames of type ``t`` from their payload words."""
+    w = words.astype(np.float64)  # signed words
+    u = words.view(np.uint16).astype(np.float64) if t in _UNSIGNED_TYPES else w
     a = units.ACC_FULL_SCALE_G / units.RAW_FULL_SCALE
     g = gyro_fs_dps / units.RAW_FULL_SCALE
     d = units.ANGLE_FULL_SCALE_DEG / units.RAW_FULL_SCALE
@@ -239,6 +292,11 @@ def _physical(
     if t == TYPE_REPLY_BLE:
         return {"reg": u[:, 0], **{f"r{k}": u[:, k + 1] for k in range(8)}}
     return {}
+
+
+#: The frame types whose columns read words as unsigned.
+_UNSIGNED_TYPES = frozenset((TYPE_ANGLE, TYPE_PORT, TYPE_PRESSURE, TYPE_LONLAT, TYPE_GPS,
+                             TYPE_TIME, TYPE_REPLY, TYPE_REPLY_BLE))
 
 
 def _empty_frames(gyro_fs_dps: float) -> Frames:
