@@ -68,13 +68,20 @@ def lowpass_sos(bandwidth_hz: float, rate_hz: float) -> NDArray[np.float64] | No
 def lowpass_gain(bandwidth_hz: float, rate_hz: float,
                  freqs_hz: NDArray[np.float64]) -> NDArray[np.complex128]:
     """Complex gain of the part's low-pass (``lowpass_sos``) at ``freqs_hz``."""
-    sos = lowpass_sos(bandwidth_hz, rate_hz)
     f = np.asarray(freqs_hz, dtype=np.float64)
-    if sos is None:
+    if lowpass_sos(bandwidth_hz, rate_hz) is None:
         return np.ones(f.shape, dtype=np.complex128)
-    _, h = signal.sosfreqz(sos, worN=f.ravel(), fs=rate_hz)
-    out: NDArray[np.complex128] = np.asarray(h, dtype=np.complex128).reshape(f.shape)
-    return out
+    out = np.array([_lowpass_gain_at(bandwidth_hz, rate_hz, x) for x in f.ravel().tolist()],
+                   dtype=np.complex128)
+    return out.reshape(f.shape)
+
+
+@functools.lru_cache(maxsize=4096)
+def _lowpass_gain_at(bandwidth_hz: float, rate_hz: float, freq_hz: float) -> complex:
+    """``lowpass_gain`` at one frequency (each frequency's gain is computed on its own, so
+    one at a time is the same value): the few drive frequencies of a study, once each."""
+    _, h = signal.sosfreqz(lowpass_sos(bandwidth_hz, rate_hz), worN=[freq_hz], fs=rate_hz)
+    return complex(np.asarray(h).ravel()[0])
 
 
 def _warmup(bandwidth_hz: float, rate_hz: float) -> int:
@@ -392,7 +399,10 @@ class SimWorld:
 
     # --- physics ------------------------------------------------------------------------------
 
-    def _gains(self, seg: NDArray[np.intp], t_ns: NDArray[np.int64]) -> NDArray[np.complex128]:
+    def _gains(self, seg: NDArray[np.intp], t_ns: NDArray[np.int64]
+               ) -> tuple[NDArray[np.complex128], NDArray[np.intp], NDArray[np.int64]]:
+        """The head's gain per (segment, posture) of the samples: (gains, each sample's
+        index into them, each gain's segment)."""
         pt = np.asarray(self._posture_t, dtype=np.int64)
         pi = np.clip(np.searchsorted(pt, t_ns, side="right") - 1, 0, len(pt) - 1)
         freqs = self.motor.segment_frequencies_hz()
@@ -411,8 +421,7 @@ class SimWorld:
                 g = self.transmissibility(posture, np.array([f]))
                 self._gain_cache[key] = complex(np.asarray(g).ravel()[0])
             table[j] = self._gain_cache[key]
-        out: NDArray[np.complex128] = table[inv.ravel()]
-        return out
+        return table, inv.ravel(), uniq // n_post
 
     def vertical_motion_g(self, placement: str, k: NDArray[np.int64]) -> NDArray[np.float64]:
         """Vertical acceleration (g, world frame, gravity excluded) of ``placement`` at samples k.
@@ -444,24 +453,28 @@ class SimWorld:
         drive frequency is exact to far below the noise.
         """
         seg, phase = self.motor.segments(t)
-        freqs = self.motor.segment_frequencies_hz()
-        f = freqs[seg]
+        # Per-segment quantities are computed on the segments of these samples alone, then
+        # gathered: the same values as computing them per sample.
+        lo = int(seg.min()) if len(seg) else 0
+        local = seg - lo
+        freqs = self.motor.segment_frequencies_hz()[lo:int(seg.max()) + 1 if len(seg) else 0]
+        f = freqs[local]
         amp_g = -((2 * np.pi * f) ** 2) * self.motor.amplitude_m * self.motor.envelope(t)
         amp_g /= G_M_S2
         if bandwidth_hz is None:
             sensor: NDArray[np.complex128] | None = None
         else:
-            sensor = lowpass_gain(bandwidth_hz, self.rate_hz, freqs)[seg]
+            sensor = lowpass_gain(bandwidth_hz, self.rate_hz, freqs)
         if placement in ("plate", "seat"):
             if sensor is None:
                 return amp_g * np.sin(phase)
-            return amp_g * np.abs(sensor) * np.sin(phase + np.angle(sensor))
+            return amp_g * np.abs(sensor)[local] * np.sin(phase + np.angle(sensor)[local])
         if placement not in (*HEAD_PLACEMENTS, "head"):
             raise ValueError(f"unknown placement {placement!r}")
-        gain = self._gains(seg, t)
+        table, inv, table_seg = self._gains(seg, t)
         if sensor is not None:
-            gain = gain * sensor
-        mag, arg = np.abs(gain), np.angle(gain)
+            table = table * sensor[table_seg - lo]
+        mag, arg = np.abs(table)[inv], np.angle(table)[inv]
         com = mag * amp_g * np.sin(phase + arg)
         if placement == "head" or part == "com":
             return com
@@ -565,15 +578,17 @@ class SimWorld:
         k = np.asarray(k, dtype=np.int64)
         out = np.empty((len(k), 3))
         bw_t = np.asarray(self._bw_t[placement], dtype=np.int64)
-        if len(bw_t) == 1:
-            which = np.zeros(len(k), dtype=np.intp)
-        else:
-            which = np.clip(np.searchsorted(bw_t, self.sample_times_ns(placement, k),
-                                            side="right") - 1, 0, len(bw_t) - 1)
+        if len(bw_t) == 1:  # one bandwidth all along: no selection
+            bw = self._bw[placement][0]
+            out[:] = self._force(placement, k, bw)
+            out += self.noise_rms_unfiltered_g * self._noise(placement, k, 3, 5, bw)
+            return out
+        which = np.clip(np.searchsorted(bw_t, self.sample_times_ns(placement, k),
+                                        side="right") - 1, 0, len(bw_t) - 1)
         for j in np.unique(which).tolist():
             sel = which == j
             bw = self._bw[placement][j]
-            ks = k if len(bw_t) == 1 else k[sel]
+            ks = k[sel]
             out[sel] = self._force(placement, ks, bw) + self.noise_rms_unfiltered_g * self._noise(
                 placement, ks, 3, 5, bw)
         return out

@@ -68,7 +68,12 @@ def encode_standard(type_code: int, raw: ArrayLike) -> bytes:
     out[:, 0] = HEADER
     out[:, 1] = type_code
     out[:, 2:10] = words.astype("<i2").view(np.uint8).reshape(n, 8)
-    out[:, 10] = (out[:, :10].sum(axis=1, dtype=np.int64) & 0xFF).astype(np.uint8)
+    # SUM: the low byte of the sum of the ten bytes before it, i.e. a sum that wraps in uint8
+    # (column adds: a reduction along rows of ten bytes is many times slower).
+    total = np.full(n, (HEADER + type_code) & 0xFF, dtype=np.uint8)
+    for c in range(2, 10):
+        total += out[:, c]
+    out[:, 10] = total
     return out.tobytes()
 
 
