@@ -11,11 +11,13 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING
 
 from daq.events import Event as Event  # a stream item; the event grammar is daq.events
+
+if TYPE_CHECKING:  # annotations only: the CLIs import this module at start, numpy is not due
+    import numpy as np
+    from numpy.typing import NDArray
 
 log = logging.getLogger(__name__)
 

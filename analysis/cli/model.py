@@ -9,19 +9,21 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 from collections.abc import Iterator
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from analysis import model as m
 from daq.cli_errors import check_out_dir, fail, os_error_text, staged_dir
+
+if TYPE_CHECKING:  # numpy, pandas and the model (scipy) load in the commands, not for --help
+    import numpy as np
+    import pandas as pd
+
+    from analysis import model as m
 
 _SET = Annotated[
     list[str] | None,
@@ -53,6 +55,8 @@ _PLAUSIBLE_FACTOR = 1e3
 
 
 def _parameters(params_file: Path | None, sets: list[str] | None) -> m.ModelParams:
+    from analysis import model as m
+
     if params_file is not None and not params_file.is_file():
         raise fail(f"--params: {params_file}: no such file")
     try:
@@ -63,7 +67,7 @@ def _parameters(params_file: Path | None, sets: list[str] | None) -> m.ModelPara
     nominal = m.nominal_parameters().as_dict()
     for name, text in p.as_dict().items():
         value, ref = float(text), float(nominal[name])
-        if not np.isfinite(value):
+        if not math.isfinite(value):
             raise fail(f"model parameter {name}={text} is not a finite number")
         if ref and value and not 1 / _PLAUSIBLE_FACTOR <= abs(value / ref) <= _PLAUSIBLE_FACTOR:
             typer.echo(f"warning: model parameter {name}={value:g} is {abs(value / ref):.3g} "
@@ -85,12 +89,18 @@ def _writing(out: Path) -> Iterator[Path]:
 
 
 def _posture(name: str) -> str:
+    from analysis import model as m
+
     if name not in m.POSTURES:
         raise fail(f"unknown posture {name!r}; expected one of {', '.join(m.POSTURES)}")
     return name
 
 
 def _rich_table(title: str, df: pd.DataFrame, formats: dict[str, str]) -> None:
+    import pandas as pd
+    from rich.console import Console
+    from rich.table import Table
+
     table = Table(title=title)
     for col in df.columns:
         table.add_column(col, justify="left" if pd.api.types.is_string_dtype(df[col]) else "right")
@@ -106,6 +116,7 @@ def _rich_table(title: str, df: pd.DataFrame, formats: dict[str, str]) -> None:
 model_app = typer.Typer(
     help="The 4-DOF human-chair model: posture table, STHT curves, backrest design, fitting.",
     no_args_is_help=True,
+    rich_markup_mode=None,
 )
 
 
@@ -116,6 +127,8 @@ def table_cmd(
     sets: _SET = None,
 ) -> None:
     """Peak STHT, resonance and peak reduction vs a0 for every posture (1-20 Hz)."""
+    from analysis import model as m
+
     result = m.posture_table(_parameters(params_file, sets))
     if fmt is TextFormat.json:
         typer.echo(json.dumps(result.to_records(), indent=2))
@@ -136,6 +149,7 @@ def curves_cmd(
     sets: _SET = None,
 ) -> None:
     """STHT curves 1-20 Hz of every posture as CSV, with a curves figure and a peaks figure."""
+    from analysis import model as m
     from analysis.model import figures
 
     p = _parameters(params_file, sets)
@@ -160,6 +174,7 @@ def sweep_cmd(
     sets: _SET = None,
 ) -> None:
     """Full-contact (a7) sweep of contact stiffness and damping: surfaces as CSV and figures."""
+    from analysis import model as m
     from analysis.model import figures
 
     p = _parameters(params_file, sets)
@@ -187,6 +202,8 @@ def optimize_cmd(
     sets: _SET = None,
 ) -> None:
     """Backrest (K, C) in the box of docs/model.md minimising peak STHT or the area under it."""
+    from analysis import model as m
+
     result = m.optimize(objective.value, _parameters(params_file, sets))
     if fmt is TextJson.json:
         typer.echo(json.dumps(result.to_dict(), indent=2))
@@ -201,6 +218,9 @@ def optimize_cmd(
 
 
 def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    import numpy as np
+    import pandas as pd
+
     try:
         df = pd.read_csv(path)
     except (OSError, ValueError, UnicodeDecodeError) as exc:
@@ -262,6 +282,8 @@ def fit_cmd(
     sets: _SET = None,
 ) -> None:
     """Fit model parameters to a measured STHT curve; report values, standard errors, residual."""
+    from analysis import model as m
+
     # The issue writes `fit CURVE.csv --params ...` for the parameters to fit, while every
     # other command uses --params for a TOML file: accept both, told apart by the .toml suffix.
     params_file = Path(params) if params and params.endswith(".toml") else None

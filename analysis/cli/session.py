@@ -7,8 +7,8 @@ import math
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import pandas as pd
 import typer
 
 from daq.cli_errors import (
@@ -20,6 +20,9 @@ from daq.cli_errors import (
     staged_dir,
     staged_file,
 )
+
+if TYPE_CHECKING:  # pandas is loaded by the analysis a command runs, not for --help
+    import pandas as pd
 
 
 @contextlib.contextmanager

@@ -14,12 +14,13 @@ from typing import TYPE_CHECKING, BinaryIO
 import typer
 
 from daq.cli_errors import check_new_file, fail, os_error_text, staged_file
-from daq.wit.decoder import Decoder
-from daq.wit.frames import Frames
 from daq.wit.units import GYRO_FULL_SCALE_DPS_DEFAULT
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # numpy and pyarrow are loaded by the command, not by --help
     import pyarrow as pa
+
+    from daq.wit.decoder import Decoder
+    from daq.wit.frames import Frames
 
 _CHUNK_BYTES = 1 << 20
 _BATCH_ROWS = 1 << 20  # rows per table written: ~200 MB of columns at a time
@@ -34,6 +35,8 @@ def decode_file(
     ``keep_frames=False`` counts only (``--stats``): no frames are kept, and memory stays
     at one read whatever the file's size.
     """
+    from daq.wit.decoder import Decoder
+
     dec = Decoder(gyro_full_scale_dps)
     parts = []
     with path.open("rb") as fh:
@@ -60,6 +63,8 @@ def _tables(parts: list[Frames], types: list[int]) -> Iterator[pa.Table]:
                 group, rows = [], 0
         if rows or len(group) == len(parts):  # an empty capture: a table of its header
             yield group
+
+    from daq.wit.frames import Frames
 
     groups = batches()
 

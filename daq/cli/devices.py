@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
-from rich.console import Console
-from rich.live import Live
-from rich.table import Table
 
 from daq.cli.live import (
     LiveConnect,
@@ -21,12 +19,14 @@ from daq.cli.live import (
 )
 from daq.cli_errors import fail
 from daq.clock import Clock, SimulatedClock, SystemClock
-from daq.rig import RigError
-from daq.sensor import Sensor
-from daq.stream import Health
 from daq.transports import TransportError
 from daq.wit import commands as cmd
-from daq.wit.device import TransportPort, WitDevice, probe
+
+if TYPE_CHECKING:  # numpy-backed: loaded by the commands that use them, not by --help
+    from rich.table import Table
+
+    from daq.sensor import Sensor
+    from daq.stream import Health
 
 
 def _clock(fast: bool) -> Clock:
@@ -41,6 +41,8 @@ def _parse_content(text: str) -> int:
 
 
 def _health_table(sensors: dict[str, Sensor], health: list[Health]) -> Table:
+    from rich.table import Table
+
     table = Table(title="sensor health")
     for col in ("sensor", "link", "Hz got/set", "bad sums", "drops",
                 "last ax ay az (g)", "gravity", "warning"):
@@ -111,6 +113,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Find baud and framing, read rate/bandwidth/version/device id, measure the rate."""
         from daq.cli.wiring import open_port
+        from daq.wit.device import probe
 
         clock = _clock(fast)
         try:
@@ -166,6 +169,7 @@ def register(app: typer.Typer) -> None:
         if rate is None and baud is None and bandwidth is None and rsw is None and not calibrate:
             raise fail("nothing to do: give --rate, --baud, --bandwidth, --content or --calibrate")
         from daq.cli.wiring import open_port
+        from daq.wit.device import TransportPort, WitDevice
 
         clock = _clock(fast)
         try:
@@ -210,7 +214,11 @@ def register(app: typer.Typer) -> None:
         live_memory: LiveMemory = "2GiB",
     ) -> None:
         """Live health of every sensor: rates, errors, drops, last values, gravity."""
+        from rich.console import Console
+        from rich.live import Live
+
         from daq.cli.wiring import make_rig
+        from daq.rig import RigError
 
         live_opts = LiveOptions(live_flag, live_connect, live_web, live_save, live_memory)
         live_opts.check()

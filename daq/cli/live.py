@@ -23,17 +23,16 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
-import rerun as rr
 import typer
-from numpy.typing import NDArray
 
-from daq.live import Dashboard, Estimator, ModelCurves, SinkSpec, open_sinks
-from daq.live.card import PlannedTrial, Progress
-from daq.live.dashboard import archive_recording
-from daq.live.sinks import LinkProbe, parse_grpc_url
+if TYPE_CHECKING:  # numpy and rerun are loaded by the commands that use them (not by --help)
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from daq.live import Dashboard, Estimator, ModelCurves, SinkSpec
+    from daq.live.card import PlannedTrial
 
 LiveFlag = Annotated[bool, typer.Option(
     "--live", help="Spawn the Rerun viewer and stream the session to it.")]
@@ -67,6 +66,8 @@ class LiveOptions:
     def check(self) -> None:
         """Reject bad option values with a one-line message (typer exits with code 2)."""
         if self.connect is not None:
+            from daq.live.sinks import parse_grpc_url
+
             try:
                 parse_grpc_url(self.connect)
             except ValueError as exc:
@@ -83,6 +84,8 @@ class LiveOptions:
 
     def sink_spec(self) -> SinkSpec:
         """The sinks these options ask for."""
+        from daq.live import SinkSpec
+
         return SinkSpec(spawn=self.live, connect_url=self.connect, web=self.web,
                         save_path=self.save, memory_limit=self.memory_limit)
 
@@ -105,6 +108,8 @@ def model_curves(
     freqs_hz: Sequence[float] | NDArray[np.float64] | None = None,
 ) -> ModelCurves:
     """posture -> (freqs_hz, |STHT|) from a model ``transmissibility(posture, freqs_hz)``."""
+    import numpy as np
+
     # fine enough to draw the model as a smooth line over the protocol's band, and beyond it
     grid = freqs_hz if freqs_hz is not None else np.arange(0.25, 6.001, 0.05)
     f = np.asarray(grid, dtype=np.float64)
@@ -122,6 +127,8 @@ def nominal_model_curves(postures: Iterable[str]) -> ModelCurves:
 
 def planned_trials(plan: Any) -> list[PlannedTrial]:
     """A protocol plan (``protocols.definition.Plan``) as the dashboard counts it."""
+    from daq.live.card import PlannedTrial
+
     return [PlannedTrial(t.trial_id, t.posture, float(t.frequency_hz), float(t.hold_s),
                          float(t.rest_s), t.status == "planned") for t in plan.trials]
 
@@ -149,6 +156,13 @@ def open_dashboard(
     """
     if not opts.enabled:
         return None
+    import rerun as rr
+
+    from daq.live import Dashboard, open_sinks
+    from daq.live.card import Progress
+    from daq.live.dashboard import archive_recording
+    from daq.live.sinks import LinkProbe
+
     opened = open_sinks(opts.sink_spec())
     for msg in opened.warnings:
         echo(f"warning: {msg}")

@@ -15,9 +15,8 @@ import uuid
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from enum import StrEnum
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -34,12 +33,17 @@ from daq.cli.live import (
 from daq.cli.stop_signals import StopSignals
 from daq.cli_errors import check_new_file, fail
 from daq.clock import Clock, SimulatedClock, SystemClock
-from daq.stream import Bus, Event, StreamItem
+from daq.events import Event
+
+if TYPE_CHECKING:  # numpy-backed: loaded when a run starts, not by --help
+    from daq.stream import StreamItem
 
 _SUBJECT = re.compile(r"[A-Za-z0-9_-]{1,32}")
 
 
 def _software_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
         return version("wbv-lab")
     except PackageNotFoundError:
@@ -326,6 +330,7 @@ def _record(proto: Any, plan: Any, session: Any, done: set[str], rig_spec: str, 
     from daq.cli.wiring import make_rig
     from daq.rig import RigError
     from daq.session import SessionWriteError, SessionWriter
+    from daq.stream import Bus
     from protocols.exciter import Exciter, ManualExciter, SimExciter
     from protocols.operator import AutoOperator, TerminalOperator
     from protocols.runner import Operator, Runner, session_metadata

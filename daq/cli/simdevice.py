@@ -11,9 +11,6 @@ import typer
 
 from daq.cli_errors import fail
 from daq.clock import SystemClock
-from daq.sim import SimDevice, SimWorld
-from daq.sim.pty import PtyDevice
-from daq.sim.world import FAULT_KINDS
 from daq.stream import PLACEMENTS
 from daq.wit.commands import BAUD_CODES
 
@@ -26,6 +23,8 @@ FAULT_HELP = (
 
 def parse_fault(text: str) -> tuple[str, dict[str, Any]]:
     """``stall@5:duration_s=2`` -> (``stall``, {at_s: 5.0, duration_s: 2.0})."""
+    from daq.sim.world import FAULT_KINDS
+
     head, _, opts = text.partition(":")
     kind, _, at = head.partition("@")
     if kind not in FAULT_KINDS:
@@ -70,6 +69,9 @@ def register(app: typer.Typer) -> None:
             raise fail(f"unsupported baud {baud}; choose from {', '.join(map(str, BAUD_CODES))}")
         if not rate > 0:
             raise fail("rate must be positive")
+        from daq.sim import SimDevice, SimWorld
+        from daq.sim.pty import PtyDevice
+
         try:
             rsw_value = int(rsw, 0)
             faults = [parse_fault(f) for f in fault]
