@@ -24,6 +24,8 @@ from daq.cli_errors import (
 if TYPE_CHECKING:  # pandas is loaded by the analysis a command runs, not for --help
     import pandas as pd
 
+    from analysis.trials import SessionAnalysis
+
 
 @contextlib.contextmanager
 def writing(out: Path) -> Iterator[Path]:
@@ -104,7 +106,8 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     typer.echo(f"report: {rep.html}")
 
 
-def _rerun(path: Path, an: object, rerun: Path | None, view: bool, full_rate: bool) -> None:
+def _rerun(path: Path, an: SessionAnalysis, rerun: Path | None, view: bool,
+           full_rate: bool) -> None:
     try:
         from analysis import rerun_export
     except ImportError:

@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # numpy and rerun are loaded by the commands that use them (n
     import numpy as np
     from numpy.typing import NDArray
 
-    from daq.live import Dashboard, Estimator, ModelCurves, SinkSpec
+    from daq.live import CurvesByPosture, Dashboard, Estimator, SinkSpec
     from daq.live.card import PlannedTrial
 
 LiveFlag = Annotated[bool, typer.Option(
@@ -106,7 +106,7 @@ def model_curves(
     transmissibility: Callable[[str, NDArray[np.float64]], NDArray[np.complex128]],
     postures: Iterable[str],
     freqs_hz: Sequence[float] | NDArray[np.float64] | None = None,
-) -> ModelCurves:
+) -> CurvesByPosture:
     """posture -> (freqs_hz, |STHT|) from a model ``transmissibility(posture, freqs_hz)``."""
     import numpy as np
 
@@ -116,7 +116,7 @@ def model_curves(
     return {p: (f, np.abs(transmissibility(p, f))) for p in postures}
 
 
-def nominal_model_curves(postures: Iterable[str]) -> ModelCurves:
+def nominal_model_curves(postures: Iterable[str]) -> CurvesByPosture:
     """Model curves of the nominal subject (``analysis.model``), or {} if it is unavailable."""
     try:
         from analysis.model import head_transmissibility, nominal_parameters
@@ -140,7 +140,7 @@ def open_dashboard(
     recording_name: str | None = None,
     postures: Sequence[str] = (),
     estimate: Estimator | None = None,
-    curves: ModelCurves | None = None,
+    curves: CurvesByPosture | None = None,
     echo: Callable[[str], Any] = typer.echo,
     t0_ns: int = 0,
     plan: Sequence[PlannedTrial] = (),
