@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import statistics
 import struct
+import subprocess
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
+import pytest
 
 from daq.wit.decoder import Decoder
 from daq.wit.frames import encode_standard
@@ -16,6 +21,7 @@ FLOOR = 50.0
 GOAL = 100.0
 CHUNK = 1 << 20  # the read size of `daq decode`
 REPEATS = 7
+ROOT = Path(__file__).resolve().parents[2]
 
 
 class SdkStyleDecoder:
@@ -172,3 +178,53 @@ def test_decoder_throughput_vs_per_byte() -> None:
         "(context only)"
     )
     assert ratio >= FLOOR
+
+
+CAPTURE_TICKS = 5_000_000  # 165 MB: 5 M ticks of 0x51 + 0x52 + 0x53 (~52 min at 1.6 kHz)
+COMMAND_REPEATS = 3
+STATS_FLOOR, STATS_GOAL, PARQUET_FLOOR = 50.0, 100.0, 30.0
+
+
+@pytest.mark.timeout(1800)
+def test_daq_decode_whole_process_vs_per_byte(tmp_path: Path) -> None:
+    """``daq decode`` on a 165 MB capture, timed as a user runs it (interpreter start, imports,
+    the file read, the output written), against the vendor SDK's per-byte approach in the
+    same run. The per-byte decoder runs on a 1 MB slice and is scaled to the capture's size
+    (its cost is linear in bytes: two minutes per repeat would be spent to learn nothing)."""
+    cap = tmp_path / "capture.wit"
+    cap.write_bytes(_stream(CAPTURE_TICKS))
+    size = cap.stat().st_size
+    sample = cap.read_bytes()[: 33 * 30_000]
+    out = tmp_path / "frames.parquet"
+
+    def command(*args: str) -> Callable[[], int]:
+        def run() -> int:
+            subprocess.run([sys.executable, "-m", "daq", "decode", str(cap), *args],
+                           check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+            return 0
+        return run
+
+    def sdk_style() -> int:
+        ref = SdkStyleDecoder()
+        for i in range(0, len(sample), CHUNK):
+            ref.feed(sample[i : i + CHUNK])
+        return ref.frames
+
+    (t_stats, _), (t_parquet, _), (t_sdk, n_sdk) = _interleaved_medians(
+        [command("--stats"), command("--out", str(out)), sdk_style], COMMAND_REPEATS)
+    assert n_sdk == 90_000
+    assert pq.ParquetFile(out).metadata.num_rows == 3 * CAPTURE_TICKS
+    t_base = t_sdk * size / len(sample)
+    r_stats, r_parquet = t_base / t_stats, t_base / t_parquet
+    print(
+        f"\ndaq decode, whole process, {size / 1e6:.0f} MB capture (medians of "
+        f"{COMMAND_REPEATS}, interleaved, shared machine):"
+        f"\n  per-byte SDK-style baseline: {len(sample) / t_sdk / 1e6:.2f} MB/s -> "
+        f"{t_base:.0f} s for the capture"
+        f"\n  --stats: {t_stats:.2f} s, {r_stats:.0f}x the baseline "
+        f"(floor {STATS_FLOOR:.0f}x, goal {STATS_GOAL:.0f}x)"
+        f"\n  --out x.parquet: {t_parquet:.2f} s, {r_parquet:.0f}x the baseline "
+        f"(floor {PARQUET_FLOOR:.0f}x)"
+    )
+    assert r_stats >= STATS_FLOOR
+    assert r_parquet >= PARQUET_FLOOR
