@@ -18,10 +18,9 @@ from __future__ import annotations
 import mmap
 import os
 from collections.abc import Iterable, Iterator
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import pandas as pd
 import zstandard
 
 from daq.events import EventKind, Outcome, TrialRecord, build_trials
@@ -57,6 +56,9 @@ from daq.session.scan import (
     read_file,
 )
 from daq.stream import Event, Health, RawChunk
+
+if TYPE_CHECKING:  # pandas (~1 s to import on a busy machine) only for to_pandas: not for info
+    import pandas as pd
 
 __all__ = ["Damage", "Loss", "Message", "SampleTable", "SensorStats", "Session",
            "SessionFileError", "TrialRecord", "build_trials", "open_session"]
@@ -115,6 +117,8 @@ class SampleTable:
 
     def to_pandas(self) -> pd.DataFrame:
         """Table with ``t_ns``, ``index`` and one column per channel (units: SAMPLE_UNITS)."""
+        import pandas as pd
+
         data: dict[str, Any] = {"t_ns": self.t_ns}
         if len(self.index) == len(self.t_ns):
             data["index"] = self.index
