@@ -160,8 +160,7 @@ def open_dashboard(
 
     from daq.live import Dashboard, open_sinks
     from daq.live.card import Progress
-    from daq.live.dashboard import archive_recording
-    from daq.live.sinks import LinkProbe
+    from daq.live.sinks import LinkProbe, archive_recording
 
     opened = open_sinks(opts.sink_spec())
     for msg in opened.warnings:

@@ -24,8 +24,7 @@ from daq.cli.live import LiveOptions, open_dashboard
 from daq.live import Dashboard
 from daq.live.blueprint import COLORS, HEAD_PLACEMENTS, accel_range
 from daq.live.card import CardState, PlannedTrial, Progress, duration_text, trial_card
-from daq.live.dashboard import archive_recording
-from daq.live.sinks import LinkProbe
+from daq.live.sinks import LinkProbe, archive_recording
 from daq.stream import PLACEMENTS, Event, Health
 from tests.daq.test_live import MODEL, PLAN, TRIALS, Rrd, read_rrd, synth_stream
 
@@ -312,8 +311,9 @@ def test_freshness_line_and_card_when_the_link_falls_behind(tmp_path: Path) -> N
 def test_terminal_panel_says_when_its_status_is_old() -> None:
     from rich.console import Console
 
+    from protocols.interfaces import RunStatus
     from protocols.operator import STALE_S, TerminalOperator, render
-    from protocols.runner import RunStatus, State
+    from protocols.states import State
 
     def text(panel: Any) -> str:
         out = Console(file=io.StringIO(), width=120)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis.trials import analyze_session
+from analysis.trials import SessionAnalysis, analyze_session
 from daq.cli.session import summarise
 from daq.session import open_session
 from daq.session.recover import recover
@@ -25,32 +25,43 @@ SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "demo_nominal_200
 pytestmark = pytest.mark.slow
 
 
-def _numbers(path: Path) -> dict[str, tuple[float, ...]]:
+def _numbers_of(an: SessionAnalysis) -> dict[str, tuple[float, ...]]:
     """Per usable trial: its estimates and quality numbers, as analyze computes them."""
-    an = analyze_session(str(path))
     return {r.trial_id: (r.f_plate_hz, r.f_seat_hz, r.seat_amp_m_s2, r.seat_vdv,
                          *(r.stht[k] for k in sorted(r.stht)))
             for r in an.usable()}
 
 
+def _numbers(path: Path) -> dict[str, tuple[float, ...]]:
+    return _numbers_of(analyze_session(str(path)))
+
+
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, tuple[float, ...]]]:
+def analysed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SessionAnalysis]:
+    """The sample copied into the new layout, and its analysis (made once for the module)."""
     new = tmp_path_factory.mktemp("demo") / "demo_v3.mcap"
     recover(SAMPLE, new)
-    return new, _numbers(new)
+    return new, analyze_session(str(new))
+
+
+@pytest.fixture(scope="module")
+def demo(analysed: tuple[Path, SessionAnalysis]) -> tuple[Path, dict[str, tuple[float, ...]]]:
+    new, an = analysed
+    return new, _numbers_of(an)
 
 
 def test_old_and_new_layout_of_the_same_run_analyse_to_the_same_numbers(
-        demo: tuple[Path, dict[str, tuple[float, ...]]]) -> None:
-    new, numbers = demo
+        analysed: tuple[Path, SessionAnalysis]) -> None:
+    new, b = analysed
     old_s, new_s = open_session(SAMPLE), open_session(new)
     assert old_s.library.endswith("/2")
     assert new_s.library.endswith("/3")
     assert new_s.indexed
     assert not old_s.damaged
+    numbers = _numbers_of(b)
     assert len(numbers) == 36
-    assert _numbers(SAMPLE) == numbers
-    a, b = analyze_session(str(SAMPLE)), analyze_session(str(new))
+    a = analyze_session(str(SAMPLE))  # each file analysed once: the numbers and the tables
+    assert _numbers_of(a) == numbers
     assert a.trials_frame().equals(b.trials_frame())
     assert a.curves().equals(b.curves())
     assert a.sensors == b.sensors
