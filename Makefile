@@ -21,7 +21,8 @@ lint: install
 
 # The default suite skips tests marked `slow`; CI (CI=true) and `make test-all` run them too.
 ifeq ($(CI),true)
-TEST_MARK :=
+# CI has its machine to itself: the tests run on both of its cores.
+TEST_MARK := -n 2
 else
 TEST_MARK := -m "not slow"
 endif
