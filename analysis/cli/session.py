@@ -9,7 +9,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
-import pandas as pd
 import typer
 
 from daq.cli_errors import (
@@ -22,7 +21,9 @@ from daq.cli_errors import (
     staged_file,
 )
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # pandas is loaded by the analysis a command runs, not for --help
+    import pandas as pd
+
     from analysis.trials import SessionAnalysis
 
 

@@ -4,10 +4,12 @@ columns, with the batches they came in.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas (~1 s to import on a busy machine) only for to_pandas: not for info
+    import pandas as pd
 
 
 class SampleTable:
@@ -44,6 +46,8 @@ class SampleTable:
 
     def to_pandas(self) -> pd.DataFrame:
         """Table with ``t_ns``, ``index`` and one column per channel (units: SAMPLE_UNITS)."""
+        import pandas as pd
+
         data: dict[str, Any] = {"t_ns": self.t_ns}
         if len(self.index) == len(self.t_ns):
             data["index"] = self.index
