@@ -14,8 +14,13 @@ A dropped sample lifts every later point by one period, for good. A drop is coun
 floor of the newest stretch sits, in whole periods, above the envelope, on two updates in a
 row. How long that stretch must be depends on how much the floor wanders by itself: 1 or 2 s
 when the floors of its quarters over the history held within 0.3 periods, else 4 or 8 s (a
-beating cadence); a silence (a disconnect) is judged over 0.2 s. The index of the later reads
-then moves on, so the gap shows in the sample times; samples already returned keep theirs.
+beating cadence); a silence (a disconnect) is judged over 0.2 s. Until the first stretch
+is judged (3 s in; 24 s under a beating cadence) the line is fitted across any step there,
+tilted by it rather than stepped: the floors of that warm-up's quarter seconds are fitted by
+two parallel lines, and a whole-period step between them is counted if they hold the floors
+as closely as a steady stream's (a beating cadence's do not: there such a drop may go
+uncounted, never counted twice). The index of the later reads then moves on, so the gap
+shows in the sample times; samples already returned keep theirs.
 Refits never jump the emitted times: the change is slewed away, ``slew`` periods a sample.
 """
 
@@ -96,6 +101,10 @@ class SampleTimeModel:
         self._offset = 0.0  # emitted minus fitted time still to slew away, ns
         self._offset_c = 0  # received-sample count at which _offset holds
         self._pending = 0  # drop size seen at the last update, not yet confirmed
+        self._judged_ns = np.inf  # start of the first post stretch judged (later: no warm-up)
+        self._warm_pending: tuple[int, float] | None = None  # warm-up step (size, where)
+        self._warm_chunk_ns = 0.25e9  # floors of this stretch for a step in the warm-up
+        self._warm_T = -np.inf  # when the warm-up was last looked at for a step
         #: samples received since start
         self.samples = 0
         #: suspected dropped samples since start
@@ -249,6 +258,8 @@ class SampleTimeModel:
     def _detect_drops(self) -> None:
         K, T = self._K, self._T
         now = float(T[-1])
+        if T[0] < self._judged_ns and self._warm_step():
+            return
         # drops are rare: if the fitted rate and the counted one disagree, the fit is still
         # settling (a burst of stale bytes at open, say), and steps mean nothing yet
         # (counted over the reads the line was fitted to, drops found so far included, so
@@ -274,6 +285,7 @@ class SampleTimeModel:
                 self._pending = 0
                 return
             i_pre, i_post = found
+        self._judged_ns = min(self._judged_ns, float(T[i_post]))
         # the line was fitted to reads older than the post stretch, so a fresh step sits
         # above it: with no drop the floor lands within half a period of the envelope, with
         # d drops d periods higher
@@ -296,6 +308,85 @@ class SampleTimeModel:
         self._K[j:] += d
         self._shift += d
         self.suspected_drops += d
+
+    def _warm_step(self) -> bool:
+        """Count a step taken into the fit before any stretch could be judged (True: counted).
+
+        Until the first stretch is judged the line is fitted over everything, so a step there
+        tilts it instead of showing above it (by 1.7 % for 50 samples 1 s into a 4 s span),
+        and the tilted line's stretches look like a beating cadence's: judged later, the tilt
+        is counted as ever more drops. So the floors of short stretches of the warm-up are
+        fitted by two parallel lines, a step between them, at the split that fits best (least
+        squares; a floor held up by latency is left out, as the envelope ignores it). The
+        step is counted only if the lines hold three floors in four on each side within a band
+        ``_steady`` periods wide (a beating cadence's floors wander by more), it is whole
+        periods up, and two looks in a row agree.
+        """
+        K, T = self._K, self._T
+        if T[-1] - self._warm_T < self._refit_ns:
+            return False  # as often as the line is refitted
+        self._warm_T = float(T[-1])
+        r = T - (self._a + self._b * K)
+        bucket = ((T - T[0]) // self._warm_chunk_ns).astype(np.int64)
+        starts = np.flatnonzero(np.diff(bucket, prepend=-1))
+        counts = np.diff(np.append(starts, T.size))
+        lows = np.minimum.reduceat(r, starts)
+        at_low = np.flatnonzero(r == np.repeat(lows, counts))
+        pick = at_low[np.unique(bucket[at_low], return_index=True)[1]]  # one per stretch
+        x, y = K[pick] - K[pick[0]], r[pick]
+        n = x.size
+        # splits c (the step before floor c) with 2 floors or more each side, before the
+        # first judged stretch (later steps are that judgement's)
+        c = np.arange(2, n - 1)
+        c = c[T[pick[c - 1]] < self._judged_ns]
+        if c.size == 0:
+            return False
+        # least squares of y = a + s x + D [i >= c], for every c at once
+        hn = (n - c).astype(np.float64)
+        hx = np.cumsum(x[::-1])[::-1][c]
+        hy = np.cumsum(y[::-1])[::-1][c]
+        ones = np.ones(c.size)
+        m = np.stack([np.stack([n * ones, x.sum() * ones, hn], axis=1),
+                      np.stack([x.sum() * ones, (x @ x) * ones, hx], axis=1),
+                      np.stack([hn, hx, hn], axis=1)], axis=1)
+        v = np.stack([y.sum() * ones, (x @ y) * ones, hy], axis=1)
+        try:
+            beta = np.linalg.solve(m, v[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # floors at one index: nothing to tell
+            return False
+        split = int(c[np.argmin(y @ y - np.einsum("ij,ij->i", beta, v))])
+        after = np.arange(n) >= split
+        design = np.stack([np.ones(n), x, after.astype(np.float64)], axis=1)
+        coef = beta[int(np.searchsorted(c, split))]
+        for _ in range(2):  # once more without the floors that latency held up
+            res = (y - design @ coef) / (self._b + coef[1])
+            near = np.abs(res) < self._steady / 2
+            if near[~after].mean() < 0.75 or near[after].mean() < 0.75:
+                self._warm_pending = None
+                return False
+            coef = np.linalg.lstsq(design[near], y[near], rcond=None)[0]
+        a0, slope, step = (float(v) for v in coef)
+        b = self._b + slope
+        d = round(step / b)
+        if d < 1 or abs(step / b - d) > 0.25:
+            self._warm_pending = None
+            return False
+        where = float(T[pick[split - 1]])
+        if self._warm_pending != (d, where):
+            self._warm_pending = (d, where)
+            return False
+        self._warm_pending = None
+        # the step lies between the floors either side of the split, after the last read
+        # there still near the floor before it (the line put on that floor)
+        i0, i1 = int(pick[split - 1]), int(pick[split])
+        rp = (r[i0:i1] - (a0 + slope * (K[i0:i1] - K[pick[0]]))) / b
+        low = np.flatnonzero(rp - rp[0] < d - 0.25)
+        j = i0 + int(low[-1]) + 1
+        self._K[j:] += d
+        self._shift += d
+        self.suspected_drops += d
+        self._last_fit_T = -np.inf  # refit at once: the line was tilted by the step
+        return True
 
     def _stretch(self, r: FloatArray, now: float) -> tuple[int, int] | None:
         """Start of the pre and of the post stretch to judge a step by (None: not yet)."""

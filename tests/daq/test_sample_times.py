@@ -108,6 +108,20 @@ def test_a_burst_of_lost_frames_counts_each_sample() -> None:
     assert model.suspected_drops == 5
 
 
+@pytest.mark.parametrize("first", [800, 1600])
+def test_a_burst_lost_before_any_stretch_is_judged_is_counted_once(first: int) -> None:
+    # lost 0.5 s or 1 s in, before the first stretch can be judged: the line was fitted
+    # across the step, and must not count its tilt as drops (this counted 101-104)
+    lost = tuple(range(first, first + 50))
+    t_host, n, t_true = arrivals(1600.0, 12.0, drop_at=lost, seed=2)
+    model = SampleTimeModel(1600.0)
+    t = feed(model, t_host, n)
+    assert model.suspected_drops == 50
+    assert model.rate_hz == pytest.approx(1600.0, rel=20e-6)
+    err = (t - t_true).astype(np.float64)[t_true > t_true[0] + 6e9]
+    assert np.abs(err - np.median(err)).max() < 0.5 / 1600 * 1e9
+
+
 def test_delivered_rate_falls_when_silent() -> None:
     t_host, n, _ = arrivals(1600.0, 3.0)
     model = SampleTimeModel(1600.0)
@@ -163,6 +177,14 @@ def test_beating_cadences_still_show_real_drops(lost: tuple[int, ...]) -> None:
     model = SampleTimeModel(1600.0)
     feed(model, t_host, n)
     assert model.suspected_drops == len(lost)
+
+
+def test_beating_cadences_never_count_more_than_a_burst_lost_early() -> None:
+    # 50 samples lost 1 s in: the known limit is that they may go uncounted, never over
+    t_host, n = beating_reads(40.0, drop_at=tuple(range(1_600, 1_650)), seed=1)
+    model = SampleTimeModel(1600.0)
+    feed(model, t_host, n)
+    assert model.suspected_drops <= 50
 
 
 def test_a_silence_shows_as_a_gap_at_once() -> None:

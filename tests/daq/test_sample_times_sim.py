@@ -48,19 +48,13 @@ def corrupt_stream(at_s: float, frames: int, seconds: float) -> tuple[
     return model, err, gen, int(gen[first])
 
 
-@pytest.mark.parametrize(("at_s", "frames"), [
-    pytest.param(1.0, 50, marks=pytest.mark.xfail(strict=True, reason=(
-        "a step in the first seconds is taken into the fit before it can be judged: the "
-        "slope tilts by ~1.7 %, no short stretch looks steady, and from 24 s on the 8 s "
-        "stretches count the tilt as ever more drops (>100 for 50 lost)"))),
-    (3.0, 50),
-    (10.0, 5),
-])
+@pytest.mark.parametrize(("at_s", "frames"), [(1.0, 50), (1.0, 5), (3.0, 50), (10.0, 5)])
 def test_lost_frames_are_counted_once_and_the_times_recover(at_s: float, frames: int) -> None:
     model, err, gen, lost_ns = corrupt_stream(at_s, frames, 30.0)
     assert model.suspected_drops == frames
-    # a sample is stamped wrong by more than a period only until the loss is counted, which
-    # takes the post stretch and a confirmation: never more than 3 s after the loss
+    # a sample is stamped wrong by more than a period only until the loss is counted (the
+    # post stretch and a confirmation; no step is judged in the first 3 s) and the refit's
+    # jump is slewed away: never more than 3 s after the loss or 5 s into the stream
     wrong = gen[np.abs(err) > PERIOD_NS]
-    assert wrong.size == 0 or wrong.max() < lost_ns + 3e9
+    assert wrong.size == 0 or wrong.max() < max(lost_ns + 3e9, gen[0] + 5e9)
     assert np.abs(err[gen > gen[-1] - 5e9]).max() < 0.5 * PERIOD_NS
