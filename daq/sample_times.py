@@ -15,7 +15,7 @@ floor of the newest stretch sits, in whole periods, above the envelope, on two u
 row. How long that stretch must be depends on how much the floor wanders by itself: 1 or 2 s
 when the floors of its quarters over the history held within 0.3 periods, else 4 or 8 s (a
 beating cadence); a silence (a disconnect) is judged over 0.2 s. Until the first stretch
-is judged (3 s in; 24 s under a beating cadence) the line is fitted across any step there,
+is judged (4 s or so in; 24 s under a beating cadence) the line is fitted across any step there,
 tilted by it rather than stepped: the floors of that warm-up's quarter seconds are fitted by
 two parallel lines, and a whole-period step between them is counted if they hold the floors
 as closely as a steady stream's (a beating cadence's do not: there such a drop may go
