@@ -161,10 +161,12 @@ class Session:
             return 0.0
         return (self.end_ns - self.start_ns) / 1e9
 
-    def samples(self, placement: str,
-                spans: list[tuple[int, int]] | None = None) -> SampleTable:
+    def samples(self, placement: str, spans: list[tuple[int, int]] | None = None, *,
+                columns: Iterable[str] | None = None) -> SampleTable:
         """The decoded samples of ``placement``, in file order, as contiguous arrays: every
-        one, or (``spans``: session-time ranges, ns) those of the batches that overlap a span.
+        one, or (``spans``: session-time ranges, ns) those of the batches that overlap a span;
+        every column, or those of ``columns`` the placement has (a 3-hour table of the three
+        axes is a fifth smaller than one with the temperature too).
 
         Only chunks holding batches of this placement (and, with ``spans``, of a span) are
         decompressed. Their batches are copied a group of chunks at a time with one join per
@@ -173,7 +175,8 @@ class Session:
         stats = self.sensor_stats.get(placement)
         if stats is None:
             return SampleTable(np.empty(0, np.int64), {}, np.empty(0, np.int64))
-        names = stats.column_names
+        names = (stats.column_names if columns is None
+                 else tuple(c for c in stats.column_names if c in set(columns)))
         if spans is not None:
             ordered = sorted((int(a), int(b)) for a, b in spans)
             span_s = np.array([a for a, _b in ordered], dtype=np.int64)
@@ -276,15 +279,17 @@ class Session:
             before = np.concatenate([[0], c[ends[:-1] - 1]])
             t = np.where(np.repeat(delta, n), c - np.repeat(before, n), t)
         block = np.empty((len(names), got), dtype=np.float32)
-        uniform = bool((names_len == names_len[0]).all() and (h["ncols"] == len(names)).all())
+        uniform = bool((names_len == names_len[0]).all() and (h["ncols"] == h["ncols"][0]).all())
         if uniform and n.size > 1:  # the same column names in every batch
             width = int(names_len[0])
             at = (body + _SB_HEAD_SIZE).tolist()
             first = mv[at[0] : at[0] + width]
             uniform = all(mv[a : a + width] == first for a in at)
-        if uniform and schemas.samples_header(data, int(body[0]))[2] == names:
-            for j in range(len(names)):
-                block[j] = np.frombuffer(b"".join(
+        stored = schemas.samples_header(data, int(body[0]))[2] if uniform else ()
+        if uniform and set(names) <= set(stored):
+            for i, name in enumerate(names):
+                j = stored.index(name)
+                block[i] = np.frombuffer(b"".join(
                     [mv[a + (8 + 4 * j) * m : a + (12 + 4 * j) * m]
                      for a, m in zip(starts, sizes, strict=True)]), "<f4")
         else:  # mixed column sets: one batch at a time, absent columns NaN
@@ -294,7 +299,8 @@ class Session:
             for b in body.tolist():
                 _f, tb, bn, values = schemas.decode_samples(data, b)
                 for j, name in enumerate(bn):
-                    block[col[name], p : p + tb.shape[0]] = values[j]
+                    if name in col:
+                        block[col[name], p : p + tb.shape[0]] = values[j]
                 p += tb.shape[0]
         mv.release()
         return t, block, h["first"].astype(np.int64), n

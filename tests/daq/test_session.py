@@ -384,6 +384,36 @@ def test_batches_with_other_columns_of_the_same_width_are_not_mixed_up(tmp_path:
     assert np.isnan(cols["wz"][:32]).all()
 
 
+def test_samples_of_some_columns_are_those_columns_of_the_whole_table(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    write(path, make_stream(3.0))
+    s = open_session(path)
+    full = s.samples("seat")
+    some = s.samples("seat", columns=("az", "ax", "not_recorded"))
+    assert list(some.columns) == ["ax", "az"]  # in the file's order; absent ones left out
+    np.testing.assert_array_equal(some.t_ns, full.t_ns)
+    for c in ("ax", "az"):
+        np.testing.assert_array_equal(some.columns[c], full.columns[c])
+    spans = [(1_000_000_000, 2_000_000_000)]
+    np.testing.assert_array_equal(s.samples("seat", spans=spans, columns=["ay"]).columns["ay"],
+                                  s.samples("seat", spans=spans).columns["ay"])
+
+
+def test_mixed_column_sets_give_the_columns_asked_for(tmp_path: Path) -> None:
+    t = np.arange(64, dtype=np.int64) * DT_NS
+    a = {c: np.full(32, i, dtype=np.float32) for i, c in enumerate(("ax", "ay", "az"))}
+    b = {c: np.full(32, 10 + i, dtype=np.float32) for i, c in enumerate(("ax", "wy", "wz"))}
+    path = tmp_path / "cols.mcap"
+    with SessionWriter(path) as w:
+        w(SampleBatch("seat", 0, t[:32], a))
+        w(SampleBatch("seat", 32, t[32:], b))
+    cols = open_session(path).samples("seat", columns=("ax", "wz")).columns
+    assert list(cols) == ["ax", "wz"]
+    np.testing.assert_array_equal(cols["ax"], [0] * 32 + [10] * 32)
+    assert np.isnan(cols["wz"][:32]).all()
+    np.testing.assert_array_equal(cols["wz"][32:], 12)
+
+
 def test_samples_of_spans_read_only_the_batches_that_overlap_them(tmp_path: Path) -> None:
     path = tmp_path / "s.mcap"
     write(path, make_stream(6.0))
