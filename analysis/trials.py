@@ -28,7 +28,7 @@ from analysis.exposure import (
     seat_exposure,
 )
 from daq.dsp import estimators, iso2631
-from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complex, vertical_acceleration
+from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complexes, vertical_acceleration
 from daq.events import Outcome, TrialRecord
 from daq.stream import HEAD_PLACEMENTS
 
@@ -41,6 +41,9 @@ STHT_ESTIMATORS = (*estimators.ESTIMATORS, "rms_ratio")
 
 
 REQUIRED = ("forehead", "backhead", "seat")
+
+
+AXES = ("ax", "ay", "az")  #: the columns the analysis reads (g)
 
 
 #: Tolerances of the quality flags.
@@ -198,12 +201,15 @@ def analyze_trial(meta: dict[str, Any], windows: dict[str, Window]) -> TrialResu
     t, seat = t_seat[keep], seat[keep]
     res.window_s = float(t[-1] - t[0])
     on_grid = {p: np.interp(t, tt, a) for p, (tt, a) in vert.items() if p != "seat"}
-    zs = lockin_complex(seat, t, f)
+    # every placement's lock-in on the one time base (the sines made once)
+    z_of = dict(zip(["seat", *on_grid], lockin_complexes([seat, *on_grid.values()], t, f),
+                    strict=True))
+    zs = z_of["seat"]
     res.seat_amp_m_s2 = abs(zs)
     for loc in HEAD_PLACEMENTS:
         y = on_grid[loc]
         res.stht[f"peak_ratio/{loc}"] = estimators.peak_ratio(y, seat)
-        z = lockin_complex(y, t, f) / zs
+        z = z_of[loc] / zs
         res.stht[f"lockin/{loc}"] = abs(z)
         res.phase_rad[loc] = float(np.angle(z))
         est = estimators.h1(seat, y, fs, f)
@@ -224,7 +230,7 @@ def analyze_trial(meta: dict[str, Any], windows: dict[str, Window]) -> TrialResu
     if moved:
         res.flags.append("movement_artefact")
     if "plate" in on_grid:
-        zp = lockin_complex(on_grid["plate"], t, f)
+        zp = z_of["plate"]
         r = zs / zp if abs(zp) > 0 else complex("nan")
         res.seat_plate_ratio, res.seat_plate_phase_rad = abs(r), float(np.angle(r))
         if not (abs(abs(r) - 1) <= SEAT_PLATE_TOL and abs(np.angle(r)) <= 0.2):
@@ -348,16 +354,18 @@ def extract_windows(session: Any, records: list[Any], *, dose_records: list[Any]
     its whole record); only the projected windows are kept, and the table is released before
     the next placement is read.
     """
-    out: list[dict[str, Window]] = [{} for _ in records]
     exposure = None
     starts = np.array([r.hold_start_ns for r in records], np.int64)
     ends = np.array([r.hold_end_ns for r in records], np.int64)
     spans = list(zip(starts.tolist(), ends.tolist(), strict=True))
-    for p in session.placements:
+    found: dict[str, dict[int, Window]] = {}
+    # The seat first: its whole record and the dose's work arrays, the largest of the run,
+    # are then held while no other placement's windows are (the run's peak memory).
+    for p in sorted(session.placements, key=lambda p: p != seat):
         # the seat whole: the session's exposure is computed from all of its record
-        tab = session.samples(p, spans=None if p == "seat" else spans)
+        tab = session.samples(p, spans=None if p == "seat" else spans, columns=AXES)
         cols = tab.columns
-        if not all(c in cols for c in ("ax", "ay", "az")):
+        if not all(c in cols for c in AXES):
             continue
         t = np.asarray(tab.t_ns)
         ax, ay, az = cols["ax"], cols["ay"], cols["az"]
@@ -365,10 +373,13 @@ def extract_windows(session: Any, records: list[Any], *, dose_records: list[Any]
             exposure = seat_exposure(t, ax, ay, az, dose_records)
         i0 = np.searchsorted(t, starts, "left")
         i1 = np.searchsorted(t, ends, "right")
-        for k, (a, b) in enumerate(zip(i0.tolist(), i1.tolist(), strict=True)):
-            if b > a:
-                out[k][p] = Window.of(t[a:b].copy(), ax[a:b], ay[a:b], az[a:b])
+        found[p] = {k: Window.of(t[a:b].copy(), ax[a:b], ay[a:b], az[a:b])
+                    for k, (a, b) in enumerate(zip(i0.tolist(), i1.tolist(), strict=True))
+                    if b > a}
         del tab, cols, t, ax, ay, az
+    # each trial's windows in the file's order of placements, as the flags are raised
+    out = [{p: found[p][k] for p in session.placements if k in found.get(p, {})}
+           for k in range(len(records))]
     return out, exposure
 
 

@@ -6,6 +6,8 @@ the live dashboard) and by the session analysis.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
@@ -52,12 +54,22 @@ def _lockin_ls(x: FloatArray, t_s: FloatArray, f_hz: float) -> tuple[float, floa
     Solved through the 3×3 normal equations: a tall lstsq costs ~10× more, and this runs in
     the inner loop of ``drive_frequency``.
     """
+    return _lockin_fit(x, *_lockin_design(t_s, f_hz))
+
+
+def _lockin_design(t_s: FloatArray, f_hz: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """cos ωt, sin ωt and the normal equations' matrix of the fit (of every signal on t_s)."""
     w = 2.0 * np.pi * f_hz * t_s
     c, s = np.cos(w), np.sin(w)
-    n = float(x.size)
+    n = float(t_s.size)
     sc, ss = float(c.sum()), float(s.sum())
     cs = _dot(c, s)
     gram = np.array([[_dot(c, c), cs, sc], [cs, _dot(s, s), ss], [sc, ss, n]])
+    return c, s, gram
+
+
+def _lockin_fit(x: FloatArray, c: FloatArray, s: FloatArray,
+                gram: FloatArray) -> tuple[float, float, float]:
     rhs = np.array([_dot(c, x), _dot(s, x), float(x.sum())])
     coef = np.linalg.solve(gram, rhs)
     rss = _dot(x, x) - float(np.einsum("i,i->", coef, rhs))
@@ -66,10 +78,19 @@ def _lockin_ls(x: FloatArray, t_s: FloatArray, f_hz: float) -> tuple[float, floa
 
 def lockin_complex(x: ArrayLike, t_s: ArrayLike, f_hz: float) -> complex:
     """Complex amplitude ``A·e^{iφ}`` of ``x ≈ A cos(2π f t + φ) + offset`` (least squares)."""
-    xa = np.asarray(x, np.float64)
+    return lockin_complexes([x], t_s, f_hz)[0]
+
+
+def lockin_complexes(xs: Iterable[ArrayLike], t_s: ArrayLike, f_hz: float) -> list[complex]:
+    """``lockin_complex`` of each of ``xs`` on the one time base: the sines are made once."""
     ta = np.asarray(t_s, np.float64)
-    a, b, _ = _lockin_ls(xa - xa.mean(), ta, f_hz)
-    return complex(a, -b)
+    design = _lockin_design(ta, f_hz)
+    out = []
+    for x in xs:
+        xa = np.asarray(x, np.float64)
+        a, b, _ = _lockin_fit(xa - xa.mean(), *design)
+        out.append(complex(a, -b))
+    return out
 
 
 def lockin(x: ArrayLike, t_s: ArrayLike, f_hz: float) -> tuple[float, float]:
