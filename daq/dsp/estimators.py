@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import signal
 
 from daq.dsp.signals import lockin_complex
 
@@ -81,11 +80,18 @@ def h1(seat: ArrayLike, head: ArrayLike, fs_hz: float, f_hz: float,
                       f_bin_hz=k * fs_hz / nper)
 
 
+def periodic_hann(n: int) -> NDArray[np.float64]:
+    """The periodic Hann window of ``n`` >= 2 samples: ``scipy.signal.get_window("hann", n)``
+    to the bit (a test compares them), without importing scipy.signal (~0.8 s of every
+    ``analyze``'s start on a busy machine)."""
+    return (0.5 + 0.5 * np.cos(np.linspace(-np.pi, np.pi, n + 1)))[:-1]
+
+
 def _segment_bin(x: NDArray[np.float64], nper: int, k: int) -> NDArray[np.complex128]:
     """DFT bin ``k`` of each Hann-windowed, mean-removed segment (length ``nper``, 50 % step)."""
     step = nper - nper // 2
     nseg = (x.size - nper) // step + 1
-    kern = signal.get_window("hann", nper) * np.exp(-2j * np.pi * k * np.arange(nper) / nper)
+    kern = periodic_hann(nper) * np.exp(-2j * np.pi * k * np.arange(nper) / nper)
     # Real products on a strided view: a complex matmul would first copy the segments.
     segs = np.lib.stride_tricks.sliding_window_view(x, nper)[::step][:nseg]
     re, im = segs @ kern.real, segs @ kern.imag

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import fft, signal
+from scipy import fft
 
 FloatArray = NDArray[np.float64]
 
@@ -178,6 +178,8 @@ def weighting_sos(fs_hz: float, weighting: str = "k", prewarp_hz: float = 5.0) -
     compressed as ``tan``: at 1.6 kHz, prewarped at 5 Hz, the response is within 1e-4 of the
     analogue one over 0.5-5.5 Hz and within 1e-3 up to 20 Hz.
     """
+    from scipy import signal  # the on-line filter only: the analysis does without it
+
     z, p, k = weighting_zpk(weighting)
     wp = 2 * np.pi * prewarp_hz
     fs_warped = wp / (2 * np.tan(wp / (2 * fs_hz)))  # bilinear_zpk uses s = 2·fs·(z-1)/(z+1)
@@ -199,6 +201,8 @@ class WeightingFilter:
 
     def __call__(self, x: ArrayLike) -> FloatArray:
         """Weighted ``x`` (m/s²), continuing from the previous chunk."""
+        from scipy import signal
+
         xa = np.asarray(x, np.float64)
         if xa.size == 0:
             return xa

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from daq.dsp.estimators import h1, harmonic_residual, lockin_ratio, peak_ratio, rms_ratio
+from daq.dsp.estimators import (
+    h1,
+    harmonic_residual,
+    lockin_ratio,
+    peak_ratio,
+    periodic_hann,
+    rms_ratio,
+)
 
 FS = 1600.0
 
@@ -69,3 +76,11 @@ def test_h1_in_a_short_window_keeps_whole_cycles_and_the_drive_bin(f_hz: float,
     assert est.f_bin_hz == pytest.approx(f_hz, rel=1e-4)
     assert abs(est.h) == pytest.approx(abs(h_true), rel=1e-2)
     assert np.angle(est.h) == pytest.approx(np.angle(h_true), abs=1e-2)
+
+
+def test_periodic_hann_is_scipys_to_the_bit() -> None:
+    """h1's window without scipy.signal: the same bits as scipy's, so no number moves."""
+    from scipy import signal
+
+    for n in (2, 3, 64, 1000, 1601, 4096, 12345):
+        assert np.array_equal(periodic_hann(n), signal.get_window("hann", n))
