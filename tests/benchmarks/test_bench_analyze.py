@@ -74,7 +74,9 @@ def _decompress_all(path: Path) -> tuple[float, int, int]:
 
 def _read_as_analyze(path: Path) -> float:
     """Seconds to open the file and read what analyze reads (the session layer's share):
-    events and trials, the seat's whole record, the other placements' steady windows."""
+    events and trials, the seat's whole record, the other placements' steady windows (their
+    three axes)."""
+    from analysis.trials import AXES
     from daq.session import open_session
 
     t = time.perf_counter()
@@ -84,7 +86,7 @@ def _read_as_analyze(path: Path) -> float:
              and r.hold_end_ns is not None]
     n = 0
     for p in s.placements:
-        n += len(s.samples(p, spans=None if p == "seat" else spans))
+        n += len(s.samples(p, spans=None if p == "seat" else spans, columns=AXES))
     assert n > 0
     return time.perf_counter() - t
 
