@@ -10,7 +10,8 @@ from scipy import signal
 from daq.clock import SimulatedClock
 from daq.dsp.signals import G_M_S2
 from daq.sim import SimWorld
-from daq.sim.world import PLATE_AMPLITUDE_M, SEAT_NOISE_G, quantise_g
+from daq.sim.motor import PLATE_AMPLITUDE_M
+from daq.sim.world import SEAT_NOISE_G, quantise_g
 from daq.stream import PLACEMENTS
 
 
