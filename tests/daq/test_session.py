@@ -369,14 +369,19 @@ def test_damaged_raw_chunk_costs_that_chunk_only_and_is_reported(tmp_path: Path)
     assert [t.status for t in s.trials()] == []
 
 
-def test_batches_with_other_columns_of_the_same_width_are_not_mixed_up(tmp_path: Path) -> None:
+def _two_column_sets(path: Path, first: tuple[str, ...], second: tuple[str, ...]) -> Path:
+    """A seat record of two 32-sample batches: ``first``'s columns hold 0, 1, 2…, then
+    ``second``'s hold 10, 11, 12…."""
     t = np.arange(64, dtype=np.int64) * DT_NS
-    a = {c: np.full(32, i, dtype=np.float32) for i, c in enumerate(("ax", "ay", "az"))}
-    b = {c: np.full(32, 10 + i, dtype=np.float32) for i, c in enumerate(("wx", "wy", "wz"))}
-    path = tmp_path / "cols.mcap"
     with SessionWriter(path) as w:
-        w(SampleBatch("seat", 0, t[:32], a))
-        w(SampleBatch("seat", 32, t[32:], b))
+        for k, (cols, base) in enumerate(((first, 0), (second, 10))):
+            values = {c: np.full(32, base + i, dtype=np.float32) for i, c in enumerate(cols)}
+            w(SampleBatch("seat", 32 * k, t[32 * k:32 * (k + 1)], values))
+    return path
+
+
+def test_batches_with_other_columns_of_the_same_width_are_not_mixed_up(tmp_path: Path) -> None:
+    path = _two_column_sets(tmp_path / "cols.mcap", ("ax", "ay", "az"), ("wx", "wy", "wz"))
     cols = open_session(path).samples("seat").columns
     np.testing.assert_array_equal(cols["ax"][:32], 0)
     assert np.isnan(cols["ax"][32:]).all()
@@ -400,13 +405,7 @@ def test_samples_of_some_columns_are_those_columns_of_the_whole_table(tmp_path: 
 
 
 def test_mixed_column_sets_give_the_columns_asked_for(tmp_path: Path) -> None:
-    t = np.arange(64, dtype=np.int64) * DT_NS
-    a = {c: np.full(32, i, dtype=np.float32) for i, c in enumerate(("ax", "ay", "az"))}
-    b = {c: np.full(32, 10 + i, dtype=np.float32) for i, c in enumerate(("ax", "wy", "wz"))}
-    path = tmp_path / "cols.mcap"
-    with SessionWriter(path) as w:
-        w(SampleBatch("seat", 0, t[:32], a))
-        w(SampleBatch("seat", 32, t[32:], b))
+    path = _two_column_sets(tmp_path / "cols.mcap", ("ax", "ay", "az"), ("ax", "wy", "wz"))
     cols = open_session(path).samples("seat", columns=("ax", "wz")).columns
     assert list(cols) == ["ax", "wz"]
     np.testing.assert_array_equal(cols["ax"], [0] * 32 + [10] * 32)
