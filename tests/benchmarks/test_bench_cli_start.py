@@ -4,13 +4,12 @@ Whole processes, as an operator types them, each ``REPEATS`` times in turn (medi
 two floors measured in the same run:
 
 - the issue's floor: a Python process that imports typer and rich;
-- a typer floor: the ``--help`` of a sub-command of a one-command typer app. Typer itself
-  loads more when it parses a sub-command's arguments than an import of it does (its
-  parameter coercion), a cost every typer command pays whatever it imports.
+- a typer floor: the ``--help`` of a sub-command of a two-command typer app (what typer
+  itself costs to parse a sub-command, whatever the app imports), for context.
 
-Target: each ``--help`` <= 2x the issue's floor. Asserted: <= 2x the typer floor (a
-sub-command's ``--help`` cannot reach 2x the import floor in typer 0.29, whose parsing of any
-sub-command loads pydantic); both ratios are printed.
+Target and assertion: each ``--help`` <= 2x the issue's floor. (Typer is pinned below 0.29:
+0.29 builds a pydantic adapter for every parameter when it parses any sub-command, which
+alone put every sub-command's ``--help`` at ~3x the floor.)
 """
 
 from __future__ import annotations
@@ -66,4 +65,4 @@ def test_help_of_every_command_vs_the_import_floor() -> None:
     print(f"  target: each --help <= {TARGET:g}x the floor")
     for name, m in med.items():
         if "--help" in name and not name.startswith("typer"):
-            assert m <= TARGET * typer_floor, name
+            assert m <= TARGET * floor, name
