@@ -63,12 +63,27 @@ def test_analyze_reaches_the_error_path_without_the_daq_commands() -> None:
     assert not [m for m in modules if m == "daq.cli" or m.startswith("daq.cli.")]
 
 
+def _decode(*args: str) -> list[str]:
+    """The data libraries a real ``daq decode`` of a one-frame capture loads."""
+    body = ("import sys, tempfile, os\n"
+            "d = tempfile.mkdtemp()\n"
+            "p = os.path.join(d, 'c.wit')\n"
+            "open(p, 'wb').write(bytes((0x55, 0x51, 0, 8, 0, 0, 0, 0, 0, 0, 0xAE)))\n"
+            f"sys.argv = ['daq', 'decode', p, *{list(args)!r}]\n"
+            "sys.argv = [a.replace('DIR', d) for a in sys.argv]\n"
+            "from daq.cli import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n")
+    return _loaded(body)["heavy"]
+
+
 def test_a_command_that_needs_a_library_still_loads_it() -> None:
     """The lazy imports are real: ``daq decode --stats`` of a file still decodes it."""
-    body = ("import sys, tempfile, os\n"
-            "f = tempfile.NamedTemporaryFile(suffix='.wit', delete=False)\n"
-            "f.write(bytes((0x55, 0x51, 0, 8, 0, 0, 0, 0, 0, 0, 0xAE))); f.close()\n"
-            "sys.argv = ['daq', 'decode', f.name, '--stats']\n"
-            "from daq.cli import main\n"
-            "try:\n    main()\nexcept SystemExit:\n    pass\nos.unlink(f.name)")
-    assert "numpy" in _loaded(body)["heavy"]
+    assert "numpy" in _decode("--stats")
+
+
+def test_decode_to_parquet_does_not_load_pandas() -> None:
+    """The frame table goes from numpy to Arrow to Parquet without pandas (``pa.array`` of
+    a numpy array would import it: 0.4 s of every ``daq decode --out``)."""
+    heavy = _decode("--out", "DIR/t.parquet")
+    assert "pyarrow" in heavy
+    assert "pandas" not in heavy

@@ -6,7 +6,7 @@ import contextlib
 import itertools
 import json
 import sys
-from collections.abc import Iterator
+from collections.abc import Generator, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, BinaryIO
@@ -27,6 +27,29 @@ _BATCH_ROWS = 1 << 20  # rows per table written: ~200 MB of columns at a time
 _MCAP_MAGIC = b"\x89MCAP"
 
 
+class _ReadError(Exception):
+    """A read of the capture failed (an OSError of the input, not of the output)."""
+
+    def __init__(self, exc: OSError) -> None:
+        super().__init__(str(exc))
+        self.exc = exc
+
+
+class _NewTypeError(Exception):
+    """A frame type the table's columns were not chosen for turned up after the first read."""
+
+
+def _reads(path: Path, dec: Decoder) -> Generator[Frames, None, None]:
+    """The frames of each 1 MiB read of ``path``, then the decoder's last ones."""
+    try:
+        with path.open("rb") as fh:
+            while chunk := fh.read(_CHUNK_BYTES):
+                yield dec.feed_frames(chunk)
+    except OSError as exc:
+        raise _ReadError(exc) from exc
+    yield dec.feed_frames(b"", final=True)
+
+
 def decode_file(
     path: Path, gyro_full_scale_dps: float, *, keep_frames: bool = True
 ) -> tuple[list[Frames], Decoder]:
@@ -38,30 +61,57 @@ def decode_file(
     from daq.wit.decoder import Decoder
 
     dec = Decoder(gyro_full_scale_dps)
-    parts = []
-    with path.open("rb") as fh:
-        while chunk := fh.read(_CHUNK_BYTES):
-            frames = dec.feed_frames(chunk)
-            if keep_frames:
-                parts.append(frames)
-    last = dec.feed_frames(b"", final=True)
-    return ([*parts, last] if keep_frames else []), dec
+    parts: list[Frames] | None = [] if keep_frames else None
+    for frames in _reads(path, dec):
+        if parts is not None:
+            parts.append(frames)
+    return parts or [], dec
 
 
-def _tables(parts: list[Frames], types: list[int]) -> Iterator[pa.Table]:
+def decode_to_file(path: Path, gyro_full_scale_dps: float, sink: Path, csv: bool) -> Decoder:
+    """Decode ``path`` into the table file ``sink`` while it is read: the table's columns are
+    those of the frame types of the first read; should a read bring another type, the table
+    is written again from the start with the types of the whole capture (a second pass)."""
+    from daq.wit.decoder import Decoder
+
+    dec = Decoder(gyro_full_scale_dps)
+    reads = _reads(path, dec)
+    first = next(reads)
+    types = first.types_present()
+
+    def same_types() -> Iterator[Frames]:
+        yield first
+        for part in reads:
+            if not set(part.types_present()) <= set(types):
+                raise _NewTypeError
+            yield part
+
+    try:
+        write_table(same_types(), types, sink, csv)
+        return dec
+    except _NewTypeError:
+        reads.close()
+    parts, dec = decode_file(path, gyro_full_scale_dps)
+    write_table(parts, sorted(dec.stats.frames_by_type), sink, csv)
+    return dec
+
+
+def _tables(parts: Iterable[Frames], types: list[int]) -> Iterator[pa.Table]:
     """The frame table in Arrow tables of about ``_BATCH_ROWS`` rows, one schema: each built
-    in a second thread while the one before it is written (both release the GIL)."""
+    (and, when ``parts`` decodes as it goes, decoded) in a second thread while the one
+    before it is written (both release the GIL)."""
 
     def batches() -> Iterator[list[Frames]]:
         group: list[Frames] = []
         rows = 0
+        empty = True
         for part in parts:
             group.append(part)
             rows += len(part)
             if rows >= _BATCH_ROWS:
                 yield group
-                group, rows = [], 0
-        if rows or len(group) == len(parts):  # an empty capture: a table of its header
+                group, rows, empty = [], 0, False
+        if rows or empty:  # an empty capture: a table of its header
             yield group
 
     from daq.wit.frames import Frames
@@ -79,7 +129,7 @@ def _tables(parts: list[Frames], types: list[int]) -> Iterator[pa.Table]:
             yield table
 
 
-def write_table(parts: list[Frames], types: list[int], sink: Path | BinaryIO,
+def write_table(parts: Iterable[Frames], types: list[int], sink: Path | BinaryIO,
                 csv: bool) -> None:
     """The frame table as CSV (type as text) or Parquet (type dictionary-encoded), via Arrow,
     a batch of rows at a time; ``types``: the frame types of the whole capture."""
@@ -100,9 +150,21 @@ def write_table(parts: list[Frames], types: list[int], sink: Path | BinaryIO,
             writer = stack.enter_context(pa_csv.CSVWriter(fh, text, write_options=options))
             for table in itertools.chain((first,), tables):
                 writer.write_table(table.cast(text))
-        else:  # the values are not worth a dictionary: only the type is one
-            writer = stack.enter_context(pq.ParquetWriter(sink, first.schema,
-                                                          use_dictionary=["type"]))
+        else:
+            # Only the type is worth a dictionary. The offsets (a step of 11 or 20 bytes) are
+            # delta-encoded, and each float column is byte-stream-split (its bytes grouped by
+            # significance before compression: a sensor's values share their high bytes):
+            # the file is smaller and written faster than plain columns (15 M frames of random
+            # words: 242 MB against 365 MB). Min/max statistics are kept for the columns a
+            # reader selects rows by (offset, type), not for every value column (an eighth
+            # of the writer's time).
+            encoding = {f.name: "BYTE_STREAM_SPLIT" for f in first.schema
+                        if pa.types.is_floating(f.type)}
+            encoding["offset"] = "DELTA_BINARY_PACKED"
+            writer = stack.enter_context(pq.ParquetWriter(
+                sink, first.schema, use_dictionary=["type"], column_encoding=encoding,
+                write_statistics=["offset", "type"],
+                sorting_columns=[pq.SortingColumn(0)]))
             for table in itertools.chain((first,), tables):
                 writer.write_table(table)
 
@@ -134,14 +196,25 @@ def decode(
     try:
         with file.open("rb") as fh:
             head = fh.read(len(_MCAP_MAGIC))
-        if head == _MCAP_MAGIC:
-            raise fail(
-                f"{file} is an MCAP session file, not a raw capture; "
-                "replay its raw channel with replay:// instead"
-            )
-        parts, dec = decode_file(file, gyro_fs, keep_frames=out is not None or not stats)
     except OSError as exc:
         raise fail(f"cannot read {file}: {exc.strerror or exc}") from exc
+    if head == _MCAP_MAGIC:
+        raise fail(
+            f"{file} is an MCAP session file, not a raw capture; "
+            "replay its raw channel with replay:// instead"
+        )
+    try:
+        if out is not None:
+            try:  # under a temporary name, moved into place when complete
+                with staged_file(out) as tmp:
+                    dec = decode_to_file(file, gyro_fs, tmp, csv=out.suffix.lower() == ".csv")
+            except OSError as exc:
+                raise fail(f"cannot write {out}: {os_error_text(exc)}; nothing was written",
+                           code=1) from exc
+        else:  # to standard output: nothing can be written again, so decoded first
+            parts, dec = decode_file(file, gyro_fs, keep_frames=not stats)
+    except _ReadError as failed:
+        raise fail(f"cannot read {file}: {failed.exc.strerror or failed.exc}") from failed.exc
 
     if dec.stats.frames == 0 and dec.stats.bytes_seen > 0:
         typer.echo(
@@ -149,19 +222,11 @@ def decode(
             "(wrong file, or a capture at the wrong baud rate?)",
             err=True,
         )
-    types = sorted(dec.stats.frames_by_type)
-    if out is not None:
-        try:  # under a temporary name, moved into place when complete
-            with staged_file(out) as tmp:
-                write_table(parts, types, tmp, csv=out.suffix.lower() == ".csv")
-        except OSError as exc:
-            raise fail(f"cannot write {out}: {os_error_text(exc)}; nothing was written",
-                       code=1) from exc
     if stats:
         typer.echo(json.dumps(dec.stats.as_dict()))
     elif out is None:
         sys.stdout.flush()
-        write_table(parts, types, sys.stdout.buffer, csv=True)
+        write_table(parts, sorted(dec.stats.frames_by_type), sys.stdout.buffer, csv=True)
         sys.stdout.buffer.flush()
 
 

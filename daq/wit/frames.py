@@ -12,7 +12,7 @@ Finding frames in a byte stream is ``daq.wit.scan``; decoding a stream, ``daq.wi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -207,7 +207,10 @@ class Frames:
 
         ``types``: the frame types whose columns the table has (default: those present), so
         that tables of consecutive parts of one capture share a schema. Built with array
-        operations only: no Python object per frame.
+        operations only, none of them a gather or a scatter: each type's formulas run over
+        every row (the words are column-major, so that is a few contiguous passes), and a
+        column's validity bitmap says which rows are of its type; what a null slot holds is
+        never read.
         """
         import pyarrow as pa
 
@@ -215,19 +218,35 @@ class Frames:
         n = len(self)
         lookup = np.zeros(256, dtype=np.int8)
         lookup[present] = np.arange(len(present), dtype=np.int8)
+        texts = [f"0x{t:02X}".encode() for t in present]
+        ends = np.cumsum([0, *map(len, texts)], dtype=np.int32)
         arrays: dict[str, pa.Array] = {
-            "offset": pa.array(self.offset, type=pa.int64()),
+            "offset": _over(self.offset.astype(np.int64, copy=False), pa.int64()),
             "type": pa.DictionaryArray.from_arrays(
-                pa.array(lookup[self.type], type=pa.int8()),
-                pa.array([f"0x{t:02X}" for t in present], type=pa.string())),
+                _over(lookup[self.type], pa.int8()),
+                pa.Array.from_buffers(pa.string(), len(texts),
+                                      [None, pa.py_buffer(ends), pa.py_buffer(b"".join(texts))])),
         }
-        cols = {c: (np.zeros(n), np.ones(n, dtype=bool)) for c in value_columns(present)}
-        for rows, vals in self._columns(present):
-            for name, v in vals.items():
-                cols[name][0][rows] = v
-                cols[name][1][rows] = False
-        for name, (col, null) in cols.items():
-            arrays[name] = pa.array(col, type=pa.float64(), mask=null)
+        values: dict[str, NDArray[np.float64]] = {}
+        valid: dict[str, NDArray[np.bool_]] = {}
+        for t in present:
+            of_t = self.type == t
+            used = N_WORDS if t in PACKET_TYPES else 4
+            for name, v in _physical(t, self.words[:, :used], self.gyro_full_scale_dps).items():
+                if name in values:  # a column two types share (temp_c, the 0x61 packet's)
+                    values[name] = np.where(of_t, v, values[name])
+                    valid[name] = valid[name] | of_t
+                else:
+                    values[name], valid[name] = v, of_t
+        bitmaps: dict[int, tuple[pa.Buffer, int]] = {}  # columns of one type share theirs
+        for name in value_columns(present):
+            mask = valid[name]
+            if id(mask) not in bitmaps:
+                bitmaps[id(mask)] = (pa.py_buffer(np.packbits(mask, bitorder="little")),
+                                     n - int(np.count_nonzero(mask)))
+            bitmap, nulls = bitmaps[id(mask)]
+            arrays[name] = _over(values[name].astype(np.float64, copy=False), pa.float64(),
+                                 bitmap, nulls)
         return pa.table(arrays)
 
     def to_pandas(self) -> pd.DataFrame:
@@ -238,6 +257,19 @@ class Frames:
         table: dict[str, object] = {"offset": self.offset, "type": texts[self.type]}
         table.update(self.values())
         return pd.DataFrame(table)
+
+
+def _over(values: NDArray[Any], kind: pa.DataType, validity: pa.Buffer | None = None,
+          nulls: int = 0) -> pa.Array:
+    """An Arrow array over a numpy array's memory, with an optional validity bitmap.
+
+    Built from buffers: ``pa.array`` of a numpy array (or of a list) imports pandas, 0.4 s
+    of a ``daq decode`` that has no use for it.
+    """
+    import pyarrow as pa
+
+    data = np.ascontiguousarray(values)
+    return pa.Array.from_buffers(kind, len(data), [validity, pa.py_buffer(data)], nulls)
 
 
 def value_columns(types: list[int]) -> list[str]:

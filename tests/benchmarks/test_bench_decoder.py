@@ -183,9 +183,11 @@ def test_decoder_throughput_vs_per_byte() -> None:
 CAPTURE_TICKS = 5_000_000  # 165 MB: 5 M ticks of 0x51 + 0x52 + 0x53 (~52 min at 1.6 kHz)
 COMMAND_REPEATS = 3
 STATS_FLOOR, STATS_GOAL, PARQUET_FLOOR = 50.0, 100.0, 30.0
-#: Parquet is not at the issue's floor: writing 15 M rows x 25 float columns is most of its
-#: time (Arrow's Parquet writer encodes the columns on one core). Asserted: no regression.
-PARQUET_GUARD = 5.0
+#: Parquet is short of the issue's floor: Arrow's Parquet writer, on one core, is most of its
+#: time (15 M rows, 12 nullable float columns; about 2.9 s on this machine with the table
+#: built and the capture decoded in a second thread). Asserted: no regression (it was 7-13x
+#: before the streamed, gather-free table and the byte-stream-split columns).
+PARQUET_GUARD = 12.0
 
 
 @pytest.mark.timeout(1800)

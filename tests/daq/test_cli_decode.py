@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -99,3 +100,56 @@ def test_sample_capture_is_current_and_loses_no_intact_frame(tmp_path: Path) -> 
     assert t["type"].tolist() == [f"0x{f[1]:02X}" for _, f in cap.intact]
     # seat tilted 8 degrees: mean az = cos(8 deg) = 0.990 g
     assert t.loc[t["type"] == "0x51", "az"].mean() == pytest.approx(0.990, abs=0.01)
+
+
+def _mixed_capture(path: Path, late_type: int | None) -> None:
+    """About 1.9 MB (two reads of ``daq decode``) of acc, gyro, angle, magnetometer and
+    0x61 packets (two types that share columns with others), random words; ``late_type``
+    frames only after the first read."""
+    from daq.wit.frames import encode_packet61, encode_standard
+
+    rng = np.random.default_rng(7)
+    words = rng.integers(-32768, 32767, (40_000, 9))
+    parts = [np.frombuffer(encode_standard(t, words[:, :4]), np.uint8).reshape(-1, 11)
+             for t in (0x51, 0x52, 0x53, 0x54)]
+    ticks = np.concatenate(parts, axis=1).tobytes()  # 44 bytes a tick
+    data = ticks[: 44 * 20_000] + encode_packet61(words[:5000]) + ticks[44 * 20_000 :]
+    if late_type is not None:
+        data += encode_standard(late_type, words[:3000, :4])
+    path.write_bytes(data)
+
+
+@pytest.mark.parametrize("late_type", [None, 0x56])
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_streamed_table_equals_the_table_of_the_whole_capture(
+    tmp_path: Path, late_type: int | None, suffix: str
+) -> None:
+    """The table is written while the capture is read, its columns chosen from the first
+    read; a type seen only later (0x56, pressure) makes it start again with every column.
+    Either way it holds what the frames of the whole capture hold (the in-memory table,
+    built another way), and an independent reader (DuckDB) reads the same numbers."""
+    import duckdb
+
+    from daq.cli.decode import decode_file
+    from daq.wit.frames import Frames
+
+    cap = tmp_path / "mixed.wit"
+    _mixed_capture(cap, late_type)
+    out = tmp_path / f"t{suffix}"
+    res = runner.invoke(app, ["decode", str(cap), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    parts, _dec = decode_file(cap, 2000.0)
+    want = Frames.concat(parts).to_pandas()
+    kinds = set(want["type"])
+    assert {"0x51", "0x52", "0x53", "0x54", "0x61"} <= kinds
+    assert ("0x56" in kinds) == (late_type is not None)
+    got = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
+    got["type"] = got["type"].astype(str)
+    pd.testing.assert_frame_equal(got, want, check_dtype=False, rtol=1e-12 if suffix == ".csv"
+                                  else 0, atol=0)
+    if suffix == ".parquet":
+        [(n, ax, temp)] = duckdb.sql(
+            f"select count(*), sum(ax), sum(temp_c) from '{out}'").fetchall()
+        assert n == len(want)
+        assert ax == pytest.approx(want["ax"].sum(), rel=1e-12)
+        assert temp == pytest.approx(want["temp_c"].sum(), rel=1e-12)
