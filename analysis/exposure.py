@@ -95,29 +95,42 @@ def seat_exposure(t_ns: NDArray[np.int64], ax: ArrayLike, ay: ArrayLike, az: Arr
     from the first sample), so no filter start-up lands inside it except at its very start,
     where the seat is still; a pause over ``RECORD_GAP_S`` restarts the weighting.
     """
+    return seat_dose(t_ns, [ax, ay, az], records)
+
+
+def seat_dose(t_ns: NDArray[np.int64], axes: list[ArrayLike],
+              records: Iterable[Any]) -> SessionExposure:
+    """``seat_exposure`` taking the three axes in a list that it empties once they are
+    projected: a caller that holds no other reference to them (``extract_windows``) has their
+    memory back before the weighting, the run's largest work arrays, begins."""
     t = np.asarray(t_ns)
-    axes = [np.asarray(c) for c in (ax, ay, az)]
-    g = np.array([float(np.mean(c, dtype=np.float64)) for c in axes])
+    cols = [np.asarray(c) for c in axes]
+    axes.clear()
+    g = np.array([float(np.mean(c, dtype=np.float64)) for c in cols])
     unit = g / float(np.linalg.norm(g))
     blk = 1 << 20  # record-sized work in blocks: a 3 h record is 18 M samples
     cuts = [int(i) + s + 1 for s in range(0, max(t.size - 1, 0), blk)
             for i in np.flatnonzero(np.diff(t[s:s + blk + 1]) > RECORD_GAP_S * 1e9)]
     bounds = [0, *cuts, t.size]
-    dose: NDArray[np.float64] | None = None  # aw⁴ dt of each sample, then its running sum
-    record_s = 0.0
-    for a, b in itertools.pairwise(bounds):
-        if b - a < 64:
-            continue
-        span_s = (int(t[b - 1]) - int(t[a])) * 1e-9
-        fs = (b - a - 1) / span_s
-        # projected in float32 (wk_weight works in float64 blocks)
+    pieces = [(a, b) for a, b in itertools.pairwise(bounds) if b - a >= 64]
+    # every piece projected (in float32) first, then the axes released
+    u = (unit * G_M_S2).astype(np.float32)
+    vert = []
+    for a, b in pieces:
         v = np.empty(b - a, np.float32)
-        u = (unit * G_M_S2).astype(np.float32)
         for i in range(a, b, blk):
             j = min(b, i + blk)
-            v[i - a:j - a] = axes[0][i:j] * u[0] + axes[1][i:j] * u[1] + axes[2][i:j] * u[2]
+            v[i - a:j - a] = cols[0][i:j] * u[0] + cols[1][i:j] * u[1] + cols[2][i:j] * u[2]
+        vert.append(v)
+    del cols
+    dose: NDArray[np.float64] | None = None  # aw⁴ dt of each sample, then its running sum
+    record_s = 0.0
+    for a, b in pieces:
+        span_s = (int(t[b - 1]) - int(t[a])) * 1e-9
+        fs = (b - a - 1) / span_s
+        v = vert.pop(0)
         v -= v.mean(dtype=np.float64)
-        w = iso2631.wk_weight(v, fs)
+        w = iso2631.wk_weight(v, fs)  # (in float64 blocks)
         del v
         np.power(w, 4, out=w)
         w /= fs

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -25,12 +25,15 @@ from analysis.exposure import (
     guard_readings,
     guard_series,
     merge_exposure,
-    seat_exposure,
+    seat_dose,
 )
 from daq.dsp import estimators, iso2631
 from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complexes, vertical_acceleration
 from daq.events import Outcome, TrialRecord
 from daq.stream import HEAD_PLACEMENTS
+
+if TYPE_CHECKING:
+    from analysis.split import Helper
 
 #: Where STHT is reported: each head sensor, and ``head``, the mean of their two STHTs.
 LOCATIONS: tuple[str, ...] = (*HEAD_PLACEMENTS, "head")
@@ -350,9 +353,9 @@ def extract_windows(session: Any, records: list[Any], *, dose_records: list[Any]
     """Steady-window vertical acceleration of each record, per placement, in record order, and
     the seat's dose over the session split by ``dose_records`` (every attempt; None: no dose).
 
-    One placement at a time, only the batches of the steady windows are read (of the seat,
-    its whole record); only the projected windows are kept, and the table is released before
-    the next placement is read.
+    One placement at a time, only the batches of the steady windows are read (with a dose to
+    work out, the seat's whole record); only the projected windows are kept, and the table is
+    released before the next placement is read.
     """
     exposure = None
     starts = np.array([r.hold_start_ns for r in records], np.int64)
@@ -362,25 +365,48 @@ def extract_windows(session: Any, records: list[Any], *, dose_records: list[Any]
     # The seat first: its whole record and the dose's work arrays, the largest of the run,
     # are then held while no other placement's windows are (the run's peak memory).
     for p in sorted(session.placements, key=lambda p: p != seat):
-        # the seat whole: the session's exposure is computed from all of its record
-        tab = session.samples(p, spans=None if p == "seat" else spans, columns=AXES)
+        whole = p == seat and dose_records is not None  # the dose needs all of its record
+        tab = session.samples(p, spans=None if whole else spans, columns=AXES)
         cols = tab.columns
         if not all(c in cols for c in AXES):
             continue
         t = np.asarray(tab.t_ns)
-        ax, ay, az = cols["ax"], cols["ay"], cols["az"]
-        if p == seat and dose_records is not None and t.size >= 64:
-            exposure = seat_exposure(t, ax, ay, az, dose_records)
         i0 = np.searchsorted(t, starts, "left")
         i1 = np.searchsorted(t, ends, "right")
-        found[p] = {k: Window.of(t[a:b].copy(), ax[a:b], ay[a:b], az[a:b])
+        found[p] = {k: Window.of(t[a:b].copy(), cols["ax"][a:b], cols["ay"][a:b],
+                                 cols["az"][a:b])
                     for k, (a, b) in enumerate(zip(i0.tolist(), i1.tolist(), strict=True))
                     if b > a}
-        del tab, cols, t, ax, ay, az
+        # the axes handed over in a list, so that the dose releases them once projected
+        axes: list[Any] = [cols.pop(c) for c in AXES]
+        del tab, cols
+        if whole and dose_records is not None and t.size >= 64:
+            exposure = seat_dose(t, axes, dose_records)
+        del t, axes
     # each trial's windows in the file's order of placements, as the flags are raised
     out = [{p: found[p][k] for p in session.placements if k in found.get(p, {})}
            for k in range(len(records))]
     return out, exposure
+
+
+#: Trials analysed per pass by ``trial_results``: their windows are all that is held.
+TRIALS_PER_PASS = 10
+
+
+def trial_results(session: Any, records: list[Any]) -> list[TrialResult]:
+    """``analyze_trial`` of each completed record (in order), reading their windows (the
+    seat's too) a few trials at a time, so that memory stays small whatever their number:
+    the share of the trials a helper process analyses (``analysis.split``)."""
+    from analysis.split import trim_heap
+
+    out: list[TrialResult] = []
+    for i in range(0, len(records), TRIALS_PER_PASS):
+        part = records[i:i + TRIALS_PER_PASS]
+        found, _ = extract_windows(session, part)
+        out += [analyze_trial(_records_meta(r), w) for r, w in zip(part, found, strict=True)]
+        del found
+        trim_heap()
+    return out
 
 
 def subject_of(metadata: dict[str, dict[str, str]], fallback: str) -> str:
@@ -395,9 +421,17 @@ def protocol_of(metadata: dict[str, dict[str, str]]) -> str:
     return str(pro.get("name") or pro.get("id") or pro.get("path") or "")
 
 
-def analyze_session(path: str) -> SessionAnalysis:
+#: The share of the completed trials a helper process analyses (``analyze_session``): this
+#: process reads the seat's whole record and works out its dose meanwhile, so it takes fewer.
+HELPER_SHARE = 0.74
+
+
+def analyze_session(path: str, helper: Helper | None = None) -> SessionAnalysis:
     """Read a session file through ``daq.session`` and analyse every trial in it.
 
+    With a ``helper`` (``analysis.split``; None: all in this process), a helper process
+    forked once the file is open analyses ``HELPER_SHARE`` of the trials (the first ones)
+    while this one works out the seat's dose and analyses the rest: the same numbers.
     Raises ``AnalysisError`` (clear message) for files that cannot be analysed at all.
     """
     from daq.session import SessionFileError, open_session
@@ -426,16 +460,20 @@ def analyze_session(path: str) -> SessionAnalysis:
                         "seat/plate agreement not checked")
     done = [r for r in records if r.status == Outcome.COMPLETED and r.hold_start_ns is not None
             and r.hold_end_ns is not None]
-    found, exposure = extract_windows(session, done, dose_records=records)
-    windows = iter(found)
-    results: list[TrialResult] = []
-    for rec in records:
-        meta = _records_meta(rec)
-        if rec.status == Outcome.COMPLETED and rec.hold_start_ns is not None \
-                and rec.hold_end_ns is not None:
-            results.append(analyze_trial(meta, next(windows)))
-        else:
-            results.append(TrialResult(**meta))
+    k = round(HELPER_SHARE * len(done)) if helper is not None and len(done) > 1 else 0
+    if k and helper is not None and not helper.start(f"analysing the trials of {path}",
+                                                     trial_results, session, done[:k]):
+        k = 0
+    found, exposure = extract_windows(session, done[k:], dose_records=records)
+    analysed = [analyze_trial(_records_meta(r), w) for r, w in zip(done[k:], found,
+                                                                   strict=True)]
+    del found
+    if k and helper is not None:
+        analysed = helper.result() + analysed
+    results_of = iter(analysed)
+    results = [next(results_of) if rec.status == Outcome.COMPLETED
+               and rec.hold_start_ns is not None and rec.hold_end_ns is not None
+               else TrialResult(**_records_meta(rec)) for rec in records]
     an = SessionAnalysis(sources=[str(path)], subject=subject_of(metadata, "unknown"),
                          protocol=protocol_of(metadata), metadata=metadata, trials=results,
                          truncated=bool(session.truncated), warnings=warnings,

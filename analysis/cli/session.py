@@ -27,6 +27,10 @@ if TYPE_CHECKING:  # pandas is loaded by the analysis a command runs, not for --
     from analysis.trials import SessionAnalysis
 
 
+#: What the report's figures need: a helper process imports it once its trials are done.
+FIGURE_MODULES = ("analysis.report.session_figures",)
+
+
 @contextlib.contextmanager
 def writing(out: Path) -> Iterator[Path]:
     """A report written into a temporary folder, moved into ``out`` when complete; a write
@@ -77,21 +81,33 @@ def print_frame(df: pd.DataFrame, title: str) -> None:
 
 
 def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bool,
-                full_rate: bool = False) -> None:
-    """Analyse one session and write its report (the body of ``analyze session``)."""
-    from analysis.report.session import write_session_report
+                full_rate: bool = False, jobs: int | None = None) -> None:
+    """Analyse one session and write its report (the body of ``analyze session``): on two
+    processes (``analysis.split``) unless ``jobs`` is 1 or this process has one core."""
+    from analysis.cohort.executor import default_jobs
+    from analysis.split import Helper, HelperError
     from analysis.trials import AnalysisError, analyze_session
 
+    if jobs is not None and jobs < 1:
+        raise fail(f"--jobs must be at least 1 (got {jobs})")
     out_dir = out or Path("out") / path.stem
     check_out_dir(out_dir)
     if rerun is not None:
         check_new_file(rerun, "--rerun", force=True)
     try:
-        an = analyze_session(str(path))
-    except AnalysisError as exc:
-        raise fail(str(exc)) from None
-    with writing(out_dir) as tmp:
-        rep = write_session_report(an, tmp)
+        # the report's modules (matplotlib) imported after the analysis, here and in the
+        # helper, so that neither holds them while the analysis's arrays are largest
+        with Helper(enabled=(jobs or default_jobs()) > 1, preload=FIGURE_MODULES) as helper:
+            try:
+                an = analyze_session(str(path), helper=helper)
+            except AnalysisError as exc:
+                raise fail(str(exc)) from None
+            from analysis.report.session import write_session_report
+
+            with writing(out_dir) as tmp:
+                rep = write_session_report(an, tmp, helper=helper)
+    except HelperError as exc:
+        raise fail(str(exc), code=1) from None
     rep.html = relocate(rep.html, tmp, out_dir)
     for w in an.warnings:
         warn(w)
@@ -148,6 +164,9 @@ def register(app: typer.Typer) -> None:
         full_rate: Annotated[bool, typer.Option(
             "--full-rate", help="The .rrd with every channel at the sensors' rate "
             "(tens of times larger; by default the vertical acceleration at 100 Hz).")] = False,
+        jobs: Annotated[int | None, typer.Option(
+            "--jobs", help="Processes: 1 for this one only; by default two, a share of the "
+            "trials and figures in a second one, when there are two cores.")] = None,
     ) -> None:
         """Analyse one session: STHT per trial and posture, report in DIR."""
-        run_session(path, out, rerun, rerun_view, full_rate)
+        run_session(path, out, rerun, rerun_view, full_rate, jobs)

@@ -59,7 +59,8 @@ def analyze_task(path: str) -> tuple[Any, int]:
         raise AnalysisError(f"{path}: not found on worker {socket.gethostname()} (on a "
                             "cluster, the sessions must be on a filesystem that every worker "
                             "sees at the same path)")
-    return analyze_session(path), peak_rss_bytes()
+    # one process per session here: the workers already take a core each (no helper)
+    return analyze_session(path, helper=None), peak_rss_bytes()
 
 
 def _raise_first_failure(pending: dict[Future[Any], int], paths: Sequence[str]) -> None:

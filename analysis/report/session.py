@@ -9,7 +9,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -25,16 +25,12 @@ from analysis.report.format import (
     sig,
 )
 from analysis.report.html import Figures, details, html_page, table_html
-from analysis.report.session_figures import (
-    curve_of,
-    fig_bias,
-    fig_exposure,
-    fig_locations,
-    fig_model,
-    fig_postures,
-)
+from analysis.report.session_figures import FIGURES, curve_of, session_figures
 from analysis.trials import SessionAnalysis, exposure_frame
 from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
+
+if TYPE_CHECKING:
+    from analysis.split import Helper
 
 
 def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
@@ -398,8 +394,15 @@ def _exposure_html(an: SessionAnalysis, exp: pd.DataFrame, summary: dict[str, An
               "it most where the weighted drive is weakest (the lowest frequencies).</p>")
 
 
-def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionReport:
-    """Write trials.csv, curves.csv, summary.json, the figures and report.html into ``out_dir``."""
+#: The figures a helper process renders (the rest, and the tables, in this one): about half
+#: of the rendering time.
+HELPER_FIGURES = ("fig_locations", "fig_model")
+
+
+def write_session_report(an: SessionAnalysis, out_dir: str | Path,
+                         helper: Helper | None = None) -> SessionReport:
+    """Write trials.csv, curves.csv, summary.json, the figures and report.html into ``out_dir``
+    (with a running ``helper`` process, ``HELPER_FIGURES`` are rendered there)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     trials = an.trials_frame()
@@ -414,13 +417,16 @@ def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionRep
     trials.to_csv(files[0], index=False)
     curves[curves.estimator.isin(["peak_ratio", "lockin", "h1"])].to_csv(files[1], index=False)
     files[2].write_text(json.dumps(summary, indent=2))
-    figs = {"fig_locations": fig_locations(an, curves),
-            "fig_postures": fig_postures(an, curves),
-            "fig_model": fig_model(an, curves, mc),
-            "fig_peak_ratio_bias": fig_bias(bias),
-            "fig_exposure": fig_exposure(an, exp)}
-    for stem, rendered in figs.items():
-        files += rendered.write(out, stem)
+    # a running helper process renders about half of the figures meanwhile
+    theirs = HELPER_FIGURES if helper is not None and helper.running else ()
+    if theirs and helper is not None:
+        helper.submit("rendering the figures", session_figures, theirs, an, curves, mc, bias,
+                      exp)
+    figs = session_figures([n for n in FIGURES if n not in theirs], an, curves, mc, bias, exp)
+    if theirs and helper is not None:
+        figs.update(helper.result())
+    for stem in FIGURES:
+        files += figs[stem].write(out, stem)
     table = summary_table(peaks)
     fig = Figures()
     rep_note = repeat_note(curves)

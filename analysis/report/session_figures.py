@@ -5,6 +5,7 @@ the estimators' bias, and the seat's exposure over the session.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -29,6 +30,9 @@ from analysis.report.format import (
 )
 from analysis.trials import LOCATIONS, SessionAnalysis
 from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT
+
+#: The report's figures, in the order their files are written.
+FIGURES = ("fig_locations", "fig_postures", "fig_model", "fig_peak_ratio_bias", "fig_exposure")
 
 
 def curve_of(df: pd.DataFrame, post: str, est: str, loc: str) -> pd.DataFrame:
@@ -183,3 +187,17 @@ def fig_exposure(an: SessionAnalysis, exp: pd.DataFrame) -> Rendered:
     bottom.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return render(fig)
+
+
+def session_figures(names: Iterable[str], an: SessionAnalysis, curves: pd.DataFrame,
+                    mc: ModelCurves, bias: pd.DataFrame, exp: pd.DataFrame
+                    ) -> dict[str, Rendered]:
+    """The figures ``names`` (of ``FIGURES``) rendered: the whole set, or a helper process's
+    share of it (``analysis.split``)."""
+    makers: dict[str, Callable[[], Rendered]] = {
+        "fig_locations": lambda: fig_locations(an, curves),
+        "fig_postures": lambda: fig_postures(an, curves),
+        "fig_model": lambda: fig_model(an, curves, mc),
+        "fig_peak_ratio_bias": lambda: fig_bias(bias),
+        "fig_exposure": lambda: fig_exposure(an, exp)}
+    return {name: makers[name]() for name in names}
