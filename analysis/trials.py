@@ -17,7 +17,6 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from analysis.exposure import (
@@ -32,7 +31,9 @@ from daq.dsp.signals import G_M_S2, drive_frequency, lockin_complexes, vertical_
 from daq.events import Outcome, TrialRecord
 from daq.stream import HEAD_PLACEMENTS
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # pandas only for the tables (not in the helper's or a worker's analysis)
+    import pandas as pd
+
     from analysis.split import Helper
 
 #: Where STHT is reported: each head sensor, and ``head``, the mean of their two STHTs.
@@ -144,6 +145,8 @@ class TrialResult:
 
 def trials_frame(results: Iterable[TrialResult]) -> pd.DataFrame:
     """The per-trial table (one row per trial, completed or not)."""
+    import pandas as pd
+
     return pd.DataFrame([r.row() for r in results])
 
 
@@ -284,6 +287,8 @@ class SessionAnalysis:
 
         Columns: posture, frequency_hz, estimator, location, stht_mean, stht_sd, n.
         """
+        import pandas as pd
+
         rows = []
         for r in self.usable():
             for key, v in r.stht.items():
@@ -304,6 +309,8 @@ class SessionAnalysis:
 
     def peak_ratio_bias(self) -> pd.DataFrame:
         """``peak_ratio / lockin - 1`` per frequency and location over usable trials (mean, SD)."""
+        import pandas as pd
+
         rows = []
         for r in self.usable():
             for loc in LOCATIONS:
@@ -323,6 +330,8 @@ def peaks_of(curves: pd.DataFrame) -> pd.DataFrame:
     Columns: posture, estimator, location, peak, resonance_hz, at_band_edge,
     reduction_vs_a0_pct (``100·(peak_a0 − peak)/peak_a0``; NaN without a0).
     """
+    import pandas as pd
+
     rows = []
     for (post, est, loc), g in curves.groupby(["posture", "estimator", "location"], sort=True):
         g = g.sort_values("frequency_hz")
@@ -540,6 +549,8 @@ def exposure_frame(an: SessionAnalysis) -> pd.DataFrame:
     """One row per trial attempt, in recording order: its status, the seat's VDV from prompt to
     trial end and over its hold (m/s^1.75, from the whole seat record), and for analysed trials
     the steady window's Wk r.m.s. (m/s²), VDV and crest factor (its steady state)."""
+    import pandas as pd
+
     ex = an.exposure
     steady = {r.trial_id: r for r in an.usable()}
     rows = []
