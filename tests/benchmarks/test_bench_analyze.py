@@ -7,12 +7,16 @@ that the load of this shared machine hits all alike, each ``REPEATS`` times (med
 
 - floor: decompressing every chunk of the file (in this process, zstd only, no parsing);
 - ``analyze paper-v3.mcap --out DIR`` as a subprocess, as a user runs it (interpreter start,
-  imports, the full report), its wall time and its own peak RSS (``os.wait4``);
+  imports, the full report, on two processes: ``analysis.split``), its wall time and the peak
+  RSS of its process tree: the command's own (``os.wait4``) plus its helper process's (its
+  ``VmHWM``, read every 20 ms while it runs), the sum of the two peaks (pages the two share
+  counted twice: an upper bound);
+- the same with ``--jobs 1`` (one process), for the split's gain in the same run;
 - ``daq info paper-v3.mcap`` as a subprocess, and ``daq --help`` (the start-up floor of
   every ``daq`` command) in the same run.
 
 Targets (issue 10, section 3): analyze <= 1.5x the decompression floor (bar 3x) and <= 1 GB
-peak; daq info <= 1 s.
+peak (of the process tree); daq info <= 1 s.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -91,34 +96,80 @@ def _read_as_analyze(path: Path) -> float:
     return time.perf_counter() - t
 
 
-def _timed(cmd: list[str]) -> tuple[float, float]:
-    """Wall time (s) and peak RSS (MB) of one command run as a subprocess."""
+def _peak_mb(pid: int) -> float | None:
+    """A live process's peak resident memory so far (``VmHWM``, MB), None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(x) for x in f.read().split()]
+    except OSError:
+        return []
+
+
+def _timed(cmd: list[str]) -> tuple[float, float, float]:
+    """Wall time (s) of one command run as a subprocess, its own peak RSS and the sum of its
+    child processes' peaks (MB; a child's read every 20 ms while it runs)."""
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    peaks: dict[int, float] = {}
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            for pid in _children(proc.pid):
+                mb = _peak_mb(pid)
+                if mb is not None:
+                    peaks[pid] = max(peaks.get(pid, 0.0), mb)
+            done.wait(0.02)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
     _pid, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
+    done.set()
+    watcher.join()
     err = proc.stderr.read().decode() if proc.stderr else ""
     if proc.stderr:
         proc.stderr.close()
     assert os.waitstatus_to_exitcode(status) == 0, err
-    return wall, usage.ru_maxrss / 1024  # ru_maxrss is in KiB on Linux
+    # ru_maxrss (KiB on Linux): the command's own peak, or a reaped child's if that was larger
+    own = usage.ru_maxrss / 1024
+    return wall, own, sum(peaks.values())
 
 
 @pytest.mark.timeout(3600)
 def test_bench_analyze_and_info_vs_their_floors(paper_session: Path, tmp_path: Path) -> None:
     py = sys.executable
-    floor_s, read_s, ana_s, rss_mb, info_s, help_s = [], [], [], [], [], []
+    floor_s, read_s, ana_s, one_s, info_s, help_s = [], [], [], [], [], []
+    own_mb, helper_mb, one_mb = [], [], []
     chunks = raw_bytes = 0
     for i in range(REPEATS):
         s, chunks, raw_bytes = _decompress_all(paper_session)
         floor_s.append(s)
         read_s.append(_read_as_analyze(paper_session))
-        w, mb = _timed([py, "-m", "analysis", str(paper_session), "--out", str(tmp_path / f"r{i}")])
+        w, own, theirs = _timed([py, "-m", "analysis", str(paper_session), "--out",
+                                 str(tmp_path / f"r{i}")])
         ana_s.append(w)
-        rss_mb.append(mb)
+        own_mb.append(own)
+        helper_mb.append(theirs)
+        w, own, _ = _timed([py, "-m", "analysis", str(paper_session), "--jobs", "1", "--out",
+                            str(tmp_path / f"one{i}")])
+        one_s.append(w)
+        one_mb.append(own)
         info_s.append(_timed([py, "-m", "daq", "info", str(paper_session)])[0])
         help_s.append(_timed([py, "-m", "daq", "--help"])[0])
-    floor, ana = statistics.median(floor_s), statistics.median(ana_s)
+    floor, ana, one = (statistics.median(v) for v in (floor_s, ana_s, one_s))
+    tree_mb = [a + b for a, b in zip(own_mb, helper_mb, strict=True)]
     info, start = statistics.median(info_s), statistics.median(help_s)
     size_mb = paper_session.stat().st_size / 1e6
 
@@ -132,11 +183,16 @@ def test_bench_analyze_and_info_vs_their_floors(paper_session: Path, tmp_path: P
     print(f"what analyze reads, in-process (open, trials, the seat's record, the others' "
           f"steady windows): "
           f"{read:.2f} s (runs {runs(read_s)}), {read / floor:.2f}x the floor")
-    print(f"analyze, whole process: {ana:.2f} s (runs {runs(ana_s)}); ratio "
+    print(f"analyze, whole process (two processes): {ana:.2f} s (runs {runs(ana_s)}); ratio "
           f"{ana / floor:.2f}x the floor (target {RATIO_TARGET:g}x, bar {RATIO_BAR:g}x); "
-          f"peak RSS {max(rss_mb):.0f} MB (target {RSS_TARGET_MB:.0f} MB)")
+          f"peak RSS of the tree {max(tree_mb):.0f} MB (the command {max(own_mb):.0f} MB + "
+          f"its helper {max(helper_mb):.0f} MB; target {RSS_TARGET_MB:.0f} MB)")
+    print(f"analyze --jobs 1 (one process) in the same run: {one:.2f} s (runs {runs(one_s)}), "
+          f"{one / floor:.2f}x the floor, so two processes {one / ana:.2f}x as fast; peak RSS "
+          f"{max(one_mb):.0f} MB")
     print(f"daq info, whole process: {info:.2f} s (runs {runs(info_s)}; target "
           f"{INFO_TARGET_S:g} s); daq --help in the same run: {start:.2f} s "
           f"(runs {runs(help_s)}), so info's own work ~{info - start:.2f} s")
     assert ana / floor <= RATIO_BAR
-    assert max(rss_mb) <= RSS_TARGET_MB
+    assert max(tree_mb) <= RSS_TARGET_MB
+    assert max(one_mb) <= RSS_TARGET_MB
