@@ -9,6 +9,8 @@ over a pipe; a job's exception is raised again here, as if the job had run here.
 - Ctrl-C: the helper ignores SIGINT; this process, interrupted, stops it and waits for it
   (``close``), so no process is left behind.
 - A helper that dies (out of memory, killed) is ``HelperError`` naming what it was doing.
+- By default (``when_idle``) only when a core sat idle while the command started: on a busy
+  machine the work stays in one process.
 - Inside a cohort worker (``analyze group``, the demo) no helper is made: those already run
   one process per core (``analysis.cohort.executor``).
 
@@ -23,6 +25,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -79,14 +82,40 @@ def _serve(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...],
             return
 
 
+def idle_cpu_s() -> float | None:
+    """Seconds of CPU time the machine's cores have spent idle since boot, all cores together
+    (``/proc/stat``), None where it cannot be read."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+        return int(fields[4]) / os.sysconf("SC_CLK_TCK")  # cpu user nice system idle ...
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+#: The share of a core that must have sat idle, on average, between a ``Helper``'s creation
+#: and its start for it to fork (``when_idle``).
+IDLE_CORE_MIN = 0.5
+
+
 class Helper:
     """At most one helper process: started by :meth:`start` with its first job, given more
     with :meth:`submit`, each answered by :meth:`result` in order. A context manager: leaving
-    it stops the process (at once when leaving on an exception or Ctrl-C)."""
+    it stops the process (at once when leaving on an exception or Ctrl-C).
 
-    def __init__(self, enabled: bool = True, preload: tuple[str, ...] = ()) -> None:
+    ``when_idle``: fork only if, from this object's creation to :meth:`start`, the machine's
+    cores sat idle ``IDLE_CORE_MIN`` of the time or more (a core free for the helper). On a
+    machine busy with other work the second process would only share this one's time (the
+    kernel gives each terminal session its share) and cost the work it repeats: one process
+    is then faster."""
+
+    def __init__(self, enabled: bool = True, preload: tuple[str, ...] = (), *,
+                 when_idle: bool = False) -> None:
         self.enabled = enabled and available()
         self.preload = preload  #: modules the helper imports once its first job is done
+        self.when_idle = when_idle
+        self._since = (time.monotonic(), idle_cpu_s())
+        self.idle_cores: float | None = None  #: the idle cores measured at start (when_idle)
         self._proc: Any = None
         self._conn: Any = None
         self._doing: list[str] = []
@@ -103,9 +132,18 @@ class Helper:
 
     def start(self, what: str, fn: Callable[..., Any], *args: Any) -> bool:
         """Fork the helper with its first job, ``fn(*args)`` (``args`` are inherited, not
-        pickled); False (nothing started) when helpers are off or one already runs."""
+        pickled); False (nothing started) when helpers are off, no core was free
+        (``when_idle``) or one already runs."""
         if not self.enabled or self._proc is not None:
             return False
+        if self.when_idle:
+            t0, idle0 = self._since
+            idle, dt = idle_cpu_s(), time.monotonic() - t0
+            if idle is None or idle0 is None or dt <= 0:
+                return False
+            self.idle_cores = (idle - idle0) / dt
+            if self.idle_cores < IDLE_CORE_MIN:
+                return False
         ctx = multiprocessing.get_context("fork")
         mine, theirs = ctx.Pipe()
         proc = ctx.Process(target=_serve, args=(theirs, fn, args, self.preload), daemon=True,

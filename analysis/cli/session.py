@@ -83,10 +83,10 @@ def print_frame(df: pd.DataFrame, title: str) -> None:
 def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bool,
                 full_rate: bool = False, jobs: int | None = None) -> None:
     """Analyse one session and write its report (the body of ``analyze session``): on two
-    processes (``analysis.split``) unless ``jobs`` is 1 or this process has one core."""
+    processes (``analysis.split``) with ``jobs`` 2 or more; by default (None) when this process
+    has two cores and one of them sat idle while it started."""
     from analysis.cohort.executor import default_jobs
     from analysis.split import Helper, HelperError
-    from analysis.trials import AnalysisError, analyze_session
 
     if jobs is not None and jobs < 1:
         raise fail(f"--jobs must be at least 1 (got {jobs})")
@@ -95,9 +95,13 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     if rerun is not None:
         check_new_file(rerun, "--rerun", force=True)
     try:
-        # the report's modules (matplotlib) imported after the analysis, here and in the
-        # helper, so that neither holds them while the analysis's arrays are largest
-        with Helper(enabled=(jobs or default_jobs()) > 1, preload=FIGURE_MODULES) as helper:
+        # Made before the analysis's imports, so that whether a core is free is measured over
+        # them and the file's opening. The report's modules (matplotlib) are imported after
+        # the analysis, here and in the helper: neither holds them while its arrays are largest.
+        with Helper(enabled=(jobs or default_jobs()) > 1, preload=FIGURE_MODULES,
+                    when_idle=jobs is None) as helper:
+            from analysis.trials import AnalysisError, analyze_session
+
             try:
                 an = analyze_session(str(path), helper=helper)
             except AnalysisError as exc:
@@ -165,8 +169,9 @@ def register(app: typer.Typer) -> None:
             "--full-rate", help="The .rrd with every channel at the sensors' rate "
             "(tens of times larger; by default the vertical acceleration at 100 Hz).")] = False,
         jobs: Annotated[int | None, typer.Option(
-            "--jobs", help="Processes: 1 for this one only; by default two, a share of the "
-            "trials and figures in a second one, when there are two cores.")] = None,
+            "--jobs", help="Processes: 1 for this one only, 2 for a share of the trials and "
+            "figures in a second one; by default 2 when a core is free (on a machine busy "
+            "with other work, 1).")] = None,
     ) -> None:
         """Analyse one session: STHT per trial and posture, report in DIR."""
         run_session(path, out, rerun, rerun_view, full_rate, jobs)

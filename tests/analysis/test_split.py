@@ -144,8 +144,8 @@ def _children(pid: int) -> list[int]:
 def test_ctrl_c_during_analyze_leaves_no_process(tmp_path: Path) -> None:
     """Ctrl-C (SIGINT to the terminal's process group) once the helper runs: exit 130 without
     a traceback, and neither process left."""
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", str(SAMPLE), "--out",
-                             str(tmp_path / "out")], cwd=ROOT, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", str(SAMPLE), "--jobs", "2",
+                             "--out", str(tmp_path / "out")], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 60
     helpers: list[int] = []

@@ -7,11 +7,11 @@ that the load of this shared machine hits all alike, each ``REPEATS`` times (med
 
 - floor: decompressing every chunk of the file (in this process, zstd only, no parsing);
 - ``analyze paper-v3.mcap --out DIR`` as a subprocess, as a user runs it (interpreter start,
-  imports, the full report, on two processes: ``analysis.split``), its wall time and the peak
-  RSS of its process tree: the command's own (``os.wait4``) plus its helper process's (its
-  ``VmHWM``, read every 20 ms while it runs), the sum of the two peaks (pages the two share
-  counted twice: an upper bound);
-- the same with ``--jobs 1`` (one process), for the split's gain in the same run;
+  imports, the full report; a helper process when a core is free: ``analysis.split``), its
+  wall time and the peak RSS of its process tree: the command's own (``os.wait4``) plus its
+  helper process's (its ``VmHWM``, read every 20 ms while it runs), the sum of the two peaks
+  (pages the two share counted twice: an upper bound);
+- the same with ``--jobs 2`` (two processes, always) and ``--jobs 1`` (one), in the same run;
 - ``daq info paper-v3.mcap`` as a subprocess, and ``daq --help`` (the start-up floor of
   every ``daq`` command) in the same run.
 
@@ -150,26 +150,29 @@ def _timed(cmd: list[str]) -> tuple[float, float, float]:
 @pytest.mark.timeout(3600)
 def test_bench_analyze_and_info_vs_their_floors(paper_session: Path, tmp_path: Path) -> None:
     py = sys.executable
-    floor_s, read_s, ana_s, one_s, info_s, help_s = [], [], [], [], [], []
-    own_mb, helper_mb, one_mb = [], [], []
+    floor_s, read_s, info_s, help_s = [], [], [], []
+    jobs = {"": "default", "2": "--jobs 2", "1": "--jobs 1"}
+    wall: dict[str, list[float]] = {k: [] for k in jobs}
+    own_mb: dict[str, list[float]] = {k: [] for k in jobs}
+    helper_mb: dict[str, list[float]] = {k: [] for k in jobs}
     chunks = raw_bytes = 0
     for i in range(REPEATS):
         s, chunks, raw_bytes = _decompress_all(paper_session)
         floor_s.append(s)
         read_s.append(_read_as_analyze(paper_session))
-        w, own, theirs = _timed([py, "-m", "analysis", str(paper_session), "--out",
-                                 str(tmp_path / f"r{i}")])
-        ana_s.append(w)
-        own_mb.append(own)
-        helper_mb.append(theirs)
-        w, own, _ = _timed([py, "-m", "analysis", str(paper_session), "--jobs", "1", "--out",
-                            str(tmp_path / f"one{i}")])
-        one_s.append(w)
-        one_mb.append(own)
+        for j in jobs:
+            w, own, theirs = _timed([py, "-m", "analysis", str(paper_session),
+                                     *(["--jobs", j] if j else []), "--out",
+                                     str(tmp_path / f"r{i}-{j}")])
+            wall[j].append(w)
+            own_mb[j].append(own)
+            helper_mb[j].append(theirs)
         info_s.append(_timed([py, "-m", "daq", "info", str(paper_session)])[0])
         help_s.append(_timed([py, "-m", "daq", "--help"])[0])
-    floor, ana, one = (statistics.median(v) for v in (floor_s, ana_s, one_s))
-    tree_mb = [a + b for a, b in zip(own_mb, helper_mb, strict=True)]
+    floor = statistics.median(floor_s)
+    ana, two, one = (statistics.median(wall[j]) for j in jobs)
+    tree_mb = {j: [a + b for a, b in zip(own_mb[j], helper_mb[j], strict=True)] for j in jobs}
+    helped = sum(mb > 0 for mb in helper_mb[""])
     info, start = statistics.median(info_s), statistics.median(help_s)
     size_mb = paper_session.stat().st_size / 1e6
 
@@ -183,16 +186,18 @@ def test_bench_analyze_and_info_vs_their_floors(paper_session: Path, tmp_path: P
     print(f"what analyze reads, in-process (open, trials, the seat's record, the others' "
           f"steady windows): "
           f"{read:.2f} s (runs {runs(read_s)}), {read / floor:.2f}x the floor")
-    print(f"analyze, whole process (two processes): {ana:.2f} s (runs {runs(ana_s)}); ratio "
-          f"{ana / floor:.2f}x the floor (target {RATIO_TARGET:g}x, bar {RATIO_BAR:g}x); "
-          f"peak RSS of the tree {max(tree_mb):.0f} MB (the command {max(own_mb):.0f} MB + "
-          f"its helper {max(helper_mb):.0f} MB; target {RSS_TARGET_MB:.0f} MB)")
-    print(f"analyze --jobs 1 (one process) in the same run: {one:.2f} s (runs {runs(one_s)}), "
-          f"{one / floor:.2f}x the floor, so two processes {one / ana:.2f}x as fast; peak RSS "
-          f"{max(one_mb):.0f} MB")
+    print(f"analyze, whole process: {ana:.2f} s (runs {runs(wall[''])}, with a helper in "
+          f"{helped} of {REPEATS}); ratio {ana / floor:.2f}x the floor (target "
+          f"{RATIO_TARGET:g}x, bar {RATIO_BAR:g}x); peak RSS of the tree "
+          f"{max(tree_mb['']):.0f} MB (target {RSS_TARGET_MB:.0f} MB)")
+    print(f"  --jobs 2 (two processes): {two:.2f} s (runs {runs(wall['2'])}), "
+          f"{two / floor:.2f}x; peak RSS of the tree {max(tree_mb['2']):.0f} MB (the command "
+          f"{max(own_mb['2']):.0f} MB + its helper {max(helper_mb['2']):.0f} MB)")
+    print(f"  --jobs 1 (one process): {one:.2f} s (runs {runs(wall['1'])}), {one / floor:.2f}x; "
+          f"peak RSS {max(own_mb['1']):.0f} MB; two processes {one / two:.2f}x as fast as one "
+          f"in this run")
     print(f"daq info, whole process: {info:.2f} s (runs {runs(info_s)}; target "
           f"{INFO_TARGET_S:g} s); daq --help in the same run: {start:.2f} s "
           f"(runs {runs(help_s)}), so info's own work ~{info - start:.2f} s")
     assert ana / floor <= RATIO_BAR
-    assert max(tree_mb) <= RSS_TARGET_MB
-    assert max(one_mb) <= RSS_TARGET_MB
+    assert max(max(v) for v in tree_mb.values()) <= RSS_TARGET_MB
