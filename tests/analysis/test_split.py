@@ -159,3 +159,19 @@ def test_ctrl_c_during_analyze_leaves_no_process(tmp_path: Path) -> None:
     assert "Traceback" not in err
     assert all(_gone(pid) for pid in helpers)
     assert not (tmp_path / "out").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize(("need", "forks"), [(0.0, True), (1e9, False)])
+def test_when_idle_forks_only_with_a_core_free(monkeypatch: pytest.MonkeyPatch, need: float,
+                                               forks: bool) -> None:
+    """The idle share of the cores is measured from the helper's creation to its start; no
+    helper below ``IDLE_CORE_MIN`` (the work then stays in this process)."""
+    import analysis.split
+
+    monkeypatch.setattr(analysis.split, "IDLE_CORE_MIN", need)
+    with Helper(when_idle=True) as helper:
+        time.sleep(0.05)
+        assert helper.start("sleeping", time.sleep, 0) is forks
+        assert helper.idle_cores is not None
+        assert helper.idle_cores >= 0
+        assert helper.running is forks
