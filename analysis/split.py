@@ -40,6 +40,12 @@ def available() -> bool:
     return sys.platform == "linux" and "fork" in multiprocessing.get_all_start_methods()
 
 
+def call(module: str, name: str, *args: Any) -> Any:
+    """``module.name(*args)``: a job given by name, so that the process sending it need not
+    import the module."""
+    return getattr(importlib.import_module(module), name)(*args)
+
+
 def trim_heap() -> None:
     """Hand the heap's freed memory back to the system (glibc's ``malloc_trim``; elsewhere
     nothing): a process that read large tables and freed them keeps their pages otherwise,
@@ -163,6 +169,10 @@ class Helper:
         except (OSError, EOFError):
             raise self._died(what) from None
         self._doing.append(what)
+
+    def pending(self, what: str) -> bool:
+        """Whether a job ``what`` was sent and not yet answered."""
+        return what in self._doing
 
     def result(self) -> Any:
         """The answer to the oldest job not yet answered (its exception raised here)."""

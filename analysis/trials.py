@@ -432,7 +432,7 @@ def protocol_of(metadata: dict[str, dict[str, str]]) -> str:
 
 #: The share of the completed trials a helper process analyses (``analyze_session``): this
 #: process reads the seat's whole record and works out its dose meanwhile, so it takes fewer.
-HELPER_SHARE = 0.74
+HELPER_SHARE = 0.7
 
 
 def analyze_session(path: str, helper: Helper | None = None) -> SessionAnalysis:

@@ -86,6 +86,7 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
     processes (``analysis.split``) with ``jobs`` 2 or more; by default (None) when this process
     has two cores and one of them sat idle while it started."""
     from analysis.cohort.executor import default_jobs
+    from analysis.report import submit_figures
     from analysis.split import Helper, HelperError
 
     if jobs is not None and jobs < 1:
@@ -106,6 +107,7 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
                 an = analyze_session(str(path), helper=helper)
             except AnalysisError as exc:
                 raise fail(str(exc)) from None
+            submit_figures(helper, an)  # the helper renders while matplotlib loads here
             from analysis.report.session import write_session_report
 
             with writing(out_dir) as tmp:

@@ -14,7 +14,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from analysis.model_curves import ModelCurves, model_curves
+from analysis.model_curves import ModelCurves
+from analysis.report import submit_figures
 from analysis.report.format import (
     EST_LABEL,
     FLAG_TEXT,
@@ -25,8 +26,14 @@ from analysis.report.format import (
     sig,
 )
 from analysis.report.html import Figures, details, html_page, table_html
-from analysis.report.session_figures import FIGURES, curve_of, session_figures
-from analysis.trials import SessionAnalysis, exposure_frame
+from analysis.report.session_figures import (
+    FIGURES,
+    HELPER_FIGURES,
+    curve_of,
+    figure_inputs,
+    session_figures,
+)
+from analysis.trials import SessionAnalysis, peaks_of
 from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
 
 if TYPE_CHECKING:
@@ -394,34 +401,26 @@ def _exposure_html(an: SessionAnalysis, exp: pd.DataFrame, summary: dict[str, An
               "it most where the weighted drive is weakest (the lowest frequencies).</p>")
 
 
-#: The figures a helper process renders (the rest, and the tables, in this one): about half
-#: of the rendering time.
-HELPER_FIGURES = ("fig_locations", "fig_model")
-
-
 def write_session_report(an: SessionAnalysis, out_dir: str | Path,
                          helper: Helper | None = None) -> SessionReport:
     """Write trials.csv, curves.csv, summary.json, the figures and report.html into ``out_dir``
-    (with a running ``helper`` process, ``HELPER_FIGURES`` are rendered there)."""
+    (with a running ``helper`` process, ``HELPER_FIGURES`` are rendered there:
+    ``analysis.report.submit_figures``, called here unless the caller did it sooner)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     trials = an.trials_frame()
-    curves = an.curves()
-    peaks = an.peaks()
-    bias = an.peak_ratio_bias()
-    freqs = curves.frequency_hz.to_numpy()
-    mc = model_curves(an, float(freqs.min()), float(freqs.max()))
+    curves, mc, bias, exp = figure_inputs(an)
+    peaks = peaks_of(curves)
     summary = summary_of(an, curves, peaks, bias, mc)
-    exp = exposure_frame(an)
     files = [out / "trials.csv", out / "curves.csv", out / "summary.json"]
     trials.to_csv(files[0], index=False)
     curves[curves.estimator.isin(["peak_ratio", "lockin", "h1"])].to_csv(files[1], index=False)
     files[2].write_text(json.dumps(summary, indent=2))
-    # a running helper process renders about half of the figures meanwhile
+    # a running helper process renders its share of the figures meanwhile (given them by the
+    # caller already, or now)
     theirs = HELPER_FIGURES if helper is not None and helper.running else ()
     if theirs and helper is not None:
-        helper.submit("rendering the figures", session_figures, theirs, an, curves, mc, bias,
-                      exp)
+        submit_figures(helper, an)
     figs = session_figures([n for n in FIGURES if n not in theirs], an, curves, mc, bias, exp)
     if theirs and helper is not None:
         figs.update(helper.result())

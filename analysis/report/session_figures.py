@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from analysis.model_curves import ModelCurves
+from analysis.model_curves import ModelCurves, model_curves
 from analysis.report.figures import (
     LOC_STYLE,
     POSTURE_COLORS,
@@ -28,11 +28,14 @@ from analysis.report.format import (
     LOC_LABEL,
     posture_label,
 )
-from analysis.trials import LOCATIONS, SessionAnalysis
+from analysis.trials import LOCATIONS, SessionAnalysis, exposure_frame
 from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT
 
 #: The report's figures, in the order their files are written.
 FIGURES = ("fig_locations", "fig_postures", "fig_model", "fig_peak_ratio_bias", "fig_exposure")
+#: The figures a helper process renders (the rest, and the tables, in the report's process):
+#: about half of the rendering time.
+HELPER_FIGURES = ("fig_locations", "fig_model")
 
 
 def curve_of(df: pd.DataFrame, post: str, est: str, loc: str) -> pd.DataFrame:
@@ -201,3 +204,18 @@ def session_figures(names: Iterable[str], an: SessionAnalysis, curves: pd.DataFr
         "fig_peak_ratio_bias": lambda: fig_bias(bias),
         "fig_exposure": lambda: fig_exposure(an, exp)}
     return {name: makers[name]() for name in names}
+
+
+def figure_inputs(an: SessionAnalysis) -> tuple[pd.DataFrame, ModelCurves, pd.DataFrame,
+                                                pd.DataFrame]:
+    """What the figures are drawn from: the curves, the model's curves over their band, the
+    study estimator's bias and the exposure per attempt."""
+    curves = an.curves()
+    freqs = curves.frequency_hz.to_numpy()
+    mc = model_curves(an, float(freqs.min()), float(freqs.max()))
+    return curves, mc, an.peak_ratio_bias(), exposure_frame(an)
+
+
+def helper_share(an: SessionAnalysis) -> dict[str, Rendered]:
+    """``HELPER_FIGURES`` of ``an``, rendered (a helper process's job)."""
+    return session_figures(HELPER_FIGURES, an, *figure_inputs(an))
