@@ -191,7 +191,7 @@ class Helper:
             self._proc.join(timeout=1.0)  # its end seen: how it ended
             code = self._proc.exitcode
         self.close(now=True)
-        how = (f"killed by signal {-code}" if code is not None and code < 0
+        how = (f"was killed by signal {-code}" if code is not None and code < 0
                else "ended" if code is not None else "stopped answering")
         return HelperError(f"the helper process {how} while {what} (out of memory? try "
                           "--jobs 1)")

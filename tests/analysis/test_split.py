@@ -103,7 +103,7 @@ def _die() -> None:
 def test_a_helper_that_dies_is_one_clear_error() -> None:
     with Helper() as helper:
         assert helper.start("analysing the trials of x.mcap", _die)
-        with pytest.raises(HelperError, match=r"killed by signal 9 while analysing the trials "
+        with pytest.raises(HelperError, match=r"was killed by signal 9 while analysing the trials "
                                               r"of x\.mcap"):
             helper.result()
         assert not helper.running
@@ -175,3 +175,21 @@ def test_when_idle_forks_only_with_a_core_free(monkeypatch: pytest.MonkeyPatch, 
         assert helper.idle_cores is not None
         assert helper.idle_cores >= 0
         assert helper.running is forks
+
+
+def test_analyze_whose_helper_dies_says_so_in_one_line(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from typer.testing import CliRunner
+
+    import analysis.trials
+    from analysis.cli import app
+
+    path = write_session(tmp_path / "s.mcap", _transfer, freqs=(2.0, 4.0), hold_s=4.0)
+    monkeypatch.setattr(analysis.trials, "trial_results", lambda *_: _die())
+    res = CliRunner().invoke(app, ["session", str(path), "--jobs", "2", "--out",
+                                   str(tmp_path / "out")])
+    assert res.exit_code == 1, res.output
+    assert "Traceback" not in res.output
+    assert f"error: the helper process was killed by signal 9 while analysing the trials of " \
+           f"{path} (out of memory? try --jobs 1)" in " ".join(res.output.split())
+    assert not (tmp_path / "out").exists()
