@@ -9,12 +9,13 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
-from analysis.model_curves import ModelCurves, model_curves
+from analysis.model_curves import ModelCurves
+from analysis.report import submit_figures
 from analysis.report.format import (
     EST_LABEL,
     FLAG_TEXT,
@@ -26,15 +27,17 @@ from analysis.report.format import (
 )
 from analysis.report.html import Figures, details, html_page, table_html
 from analysis.report.session_figures import (
+    FIGURES,
+    HELPER_FIGURES,
     curve_of,
-    fig_bias,
-    fig_exposure,
-    fig_locations,
-    fig_model,
-    fig_postures,
+    figure_inputs,
+    session_figures,
 )
-from analysis.trials import SessionAnalysis, exposure_frame
+from analysis.trials import SessionAnalysis, peaks_of
 from daq.dsp.iso2631 import VDV_ACTION, VDV_LIMIT, vdv_total
+
+if TYPE_CHECKING:
+    from analysis.split import Helper
 
 
 def summary_of(an: SessionAnalysis, curves: pd.DataFrame, peaks: pd.DataFrame,
@@ -398,29 +401,31 @@ def _exposure_html(an: SessionAnalysis, exp: pd.DataFrame, summary: dict[str, An
               "it most where the weighted drive is weakest (the lowest frequencies).</p>")
 
 
-def write_session_report(an: SessionAnalysis, out_dir: str | Path) -> SessionReport:
-    """Write trials.csv, curves.csv, summary.json, the figures and report.html into ``out_dir``."""
+def write_session_report(an: SessionAnalysis, out_dir: str | Path,
+                         helper: Helper | None = None) -> SessionReport:
+    """Write trials.csv, curves.csv, summary.json, the figures and report.html into ``out_dir``
+    (with a running ``helper`` process, ``HELPER_FIGURES`` are rendered there:
+    ``analysis.report.submit_figures``, called here unless the caller did it sooner)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     trials = an.trials_frame()
-    curves = an.curves()
-    peaks = an.peaks()
-    bias = an.peak_ratio_bias()
-    freqs = curves.frequency_hz.to_numpy()
-    mc = model_curves(an, float(freqs.min()), float(freqs.max()))
+    curves, mc, bias, exp = figure_inputs(an)
+    peaks = peaks_of(curves)
     summary = summary_of(an, curves, peaks, bias, mc)
-    exp = exposure_frame(an)
     files = [out / "trials.csv", out / "curves.csv", out / "summary.json"]
     trials.to_csv(files[0], index=False)
     curves[curves.estimator.isin(["peak_ratio", "lockin", "h1"])].to_csv(files[1], index=False)
     files[2].write_text(json.dumps(summary, indent=2))
-    figs = {"fig_locations": fig_locations(an, curves),
-            "fig_postures": fig_postures(an, curves),
-            "fig_model": fig_model(an, curves, mc),
-            "fig_peak_ratio_bias": fig_bias(bias),
-            "fig_exposure": fig_exposure(an, exp)}
-    for stem, rendered in figs.items():
-        files += rendered.write(out, stem)
+    # a running helper process renders its share of the figures meanwhile (given them by the
+    # caller already, or now)
+    theirs = HELPER_FIGURES if helper is not None and helper.running else ()
+    if theirs and helper is not None:
+        submit_figures(helper, an)
+    figs = session_figures([n for n in FIGURES if n not in theirs], an, curves, mc, bias, exp)
+    if theirs and helper is not None:
+        figs.update(helper.result())
+    for stem in FIGURES:
+        files += figs[stem].write(out, stem)
     table = summary_table(peaks)
     fig = Figures()
     rep_note = repeat_note(curves)

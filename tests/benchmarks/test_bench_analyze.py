@@ -7,12 +7,16 @@ that the load of this shared machine hits all alike, each ``REPEATS`` times (med
 
 - floor: decompressing every chunk of the file (in this process, zstd only, no parsing);
 - ``analyze paper-v3.mcap --out DIR`` as a subprocess, as a user runs it (interpreter start,
-  imports, the full report), its wall time and its own peak RSS (``os.wait4``);
+  imports, the full report; a helper process when a core is free: ``analysis.split``), its
+  wall time and the peak RSS of its process tree: the command's own (``os.wait4``) plus its
+  helper process's (its ``VmHWM``, read every 20 ms while it runs), the sum of the two peaks
+  (pages the two share counted twice: an upper bound);
+- the same with ``--jobs 2`` (two processes, always) and ``--jobs 1`` (one), in the same run;
 - ``daq info paper-v3.mcap`` as a subprocess, and ``daq --help`` (the start-up floor of
   every ``daq`` command) in the same run.
 
 Targets (issue 10, section 3): analyze <= 1.5x the decompression floor (bar 3x) and <= 1 GB
-peak; daq info <= 1 s.
+peak (of the process tree); daq info <= 1 s.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -91,34 +96,83 @@ def _read_as_analyze(path: Path) -> float:
     return time.perf_counter() - t
 
 
-def _timed(cmd: list[str]) -> tuple[float, float]:
-    """Wall time (s) and peak RSS (MB) of one command run as a subprocess."""
+def _peak_mb(pid: int) -> float | None:
+    """A live process's peak resident memory so far (``VmHWM``, MB), None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(x) for x in f.read().split()]
+    except OSError:
+        return []
+
+
+def _timed(cmd: list[str]) -> tuple[float, float, float]:
+    """Wall time (s) of one command run as a subprocess, its own peak RSS and the sum of its
+    child processes' peaks (MB; a child's read every 20 ms while it runs)."""
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    peaks: dict[int, float] = {}
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            for pid in _children(proc.pid):
+                mb = _peak_mb(pid)
+                if mb is not None:
+                    peaks[pid] = max(peaks.get(pid, 0.0), mb)
+            done.wait(0.02)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
     _pid, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
+    done.set()
+    watcher.join()
     err = proc.stderr.read().decode() if proc.stderr else ""
     if proc.stderr:
         proc.stderr.close()
     assert os.waitstatus_to_exitcode(status) == 0, err
-    return wall, usage.ru_maxrss / 1024  # ru_maxrss is in KiB on Linux
+    # ru_maxrss (KiB on Linux): the command's own peak, or a reaped child's if that was larger
+    own = usage.ru_maxrss / 1024
+    return wall, own, sum(peaks.values())
 
 
 @pytest.mark.timeout(3600)
 def test_bench_analyze_and_info_vs_their_floors(paper_session: Path, tmp_path: Path) -> None:
     py = sys.executable
-    floor_s, read_s, ana_s, rss_mb, info_s, help_s = [], [], [], [], [], []
+    floor_s, read_s, info_s, help_s = [], [], [], []
+    jobs = {"": "default", "2": "--jobs 2", "1": "--jobs 1"}
+    wall: dict[str, list[float]] = {k: [] for k in jobs}
+    own_mb: dict[str, list[float]] = {k: [] for k in jobs}
+    helper_mb: dict[str, list[float]] = {k: [] for k in jobs}
     chunks = raw_bytes = 0
     for i in range(REPEATS):
         s, chunks, raw_bytes = _decompress_all(paper_session)
         floor_s.append(s)
         read_s.append(_read_as_analyze(paper_session))
-        w, mb = _timed([py, "-m", "analysis", str(paper_session), "--out", str(tmp_path / f"r{i}")])
-        ana_s.append(w)
-        rss_mb.append(mb)
+        for j in jobs:
+            w, own, theirs = _timed([py, "-m", "analysis", str(paper_session),
+                                     *(["--jobs", j] if j else []), "--out",
+                                     str(tmp_path / f"r{i}-{j}")])
+            wall[j].append(w)
+            own_mb[j].append(own)
+            helper_mb[j].append(theirs)
         info_s.append(_timed([py, "-m", "daq", "info", str(paper_session)])[0])
         help_s.append(_timed([py, "-m", "daq", "--help"])[0])
-    floor, ana = statistics.median(floor_s), statistics.median(ana_s)
+    floor = statistics.median(floor_s)
+    ana, two, one = (statistics.median(wall[j]) for j in jobs)
+    tree_mb = {j: [a + b for a, b in zip(own_mb[j], helper_mb[j], strict=True)] for j in jobs}
+    helped = sum(mb > 0 for mb in helper_mb[""])
     info, start = statistics.median(info_s), statistics.median(help_s)
     size_mb = paper_session.stat().st_size / 1e6
 
@@ -132,11 +186,18 @@ def test_bench_analyze_and_info_vs_their_floors(paper_session: Path, tmp_path: P
     print(f"what analyze reads, in-process (open, trials, the seat's record, the others' "
           f"steady windows): "
           f"{read:.2f} s (runs {runs(read_s)}), {read / floor:.2f}x the floor")
-    print(f"analyze, whole process: {ana:.2f} s (runs {runs(ana_s)}); ratio "
-          f"{ana / floor:.2f}x the floor (target {RATIO_TARGET:g}x, bar {RATIO_BAR:g}x); "
-          f"peak RSS {max(rss_mb):.0f} MB (target {RSS_TARGET_MB:.0f} MB)")
+    print(f"analyze, whole process: {ana:.2f} s (runs {runs(wall[''])}, with a helper in "
+          f"{helped} of {REPEATS}); ratio {ana / floor:.2f}x the floor (target "
+          f"{RATIO_TARGET:g}x, bar {RATIO_BAR:g}x); peak RSS of the tree "
+          f"{max(tree_mb['']):.0f} MB (target {RSS_TARGET_MB:.0f} MB)")
+    print(f"  --jobs 2 (two processes): {two:.2f} s (runs {runs(wall['2'])}), "
+          f"{two / floor:.2f}x; peak RSS of the tree {max(tree_mb['2']):.0f} MB (the command "
+          f"{max(own_mb['2']):.0f} MB + its helper {max(helper_mb['2']):.0f} MB)")
+    print(f"  --jobs 1 (one process): {one:.2f} s (runs {runs(wall['1'])}), {one / floor:.2f}x; "
+          f"peak RSS {max(own_mb['1']):.0f} MB; two processes {one / two:.2f}x as fast as one "
+          f"in this run")
     print(f"daq info, whole process: {info:.2f} s (runs {runs(info_s)}; target "
           f"{INFO_TARGET_S:g} s); daq --help in the same run: {start:.2f} s "
           f"(runs {runs(help_s)}), so info's own work ~{info - start:.2f} s")
     assert ana / floor <= RATIO_BAR
-    assert max(rss_mb) <= RSS_TARGET_MB
+    assert max(max(v) for v in tree_mb.values()) <= RSS_TARGET_MB
