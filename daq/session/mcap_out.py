@@ -5,18 +5,18 @@ mcap's ``Writer`` keeps one open chunk for every channel and computes no data se
 default; a session file needs chunks per channel group and every check the format offers. Its
 record classes (``mcap.records``) and ``RecordBuilder`` are public API, so schemas, channels,
 metadata, attachments and the summary go through mcap's classes; chunks, messages and message
-indexes, the hot path, are packed with struct and numpy to the same bytes
+indexes, the hot path, are packed with struct to the same bytes
 (https://mcap.dev/spec, "Records").
 """
 
 from __future__ import annotations
 
+import itertools
 import struct
 import zlib
 from collections.abc import Sequence
 from typing import IO, Any
 
-import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -41,7 +41,7 @@ from daq.session.records import (
     FOOTER_SIZE,
     MAGIC,
     MI_HEAD,
-    MSG_DTYPE,
+    MSG_HEAD,
     MSG_HEAD_SIZE,
     REC,
 )
@@ -121,30 +121,21 @@ class McapOut:
 
     def chunk(self, cids: Sequence[int], seqs: Sequence[int], log_t: Sequence[int],
               pub_t: Sequence[int], datas: Sequence[bytes],
-              compressor: zstandard.ZstdCompressor) -> tuple[bytes, np.ndarray[Any, Any]]:
+              compressor: zstandard.ZstdCompressor) -> tuple[bytes, list[int]]:
         """Write one zstd chunk of these messages and its message indexes (per channel, in
         order of first appearance, as mcap's writer orders them). Returns the uncompressed
         records and each message record's offset in them (the caller may count them)."""
         n = len(datas)
-        times = np.array(log_t, dtype=np.uint64)
-        cid_a = np.array(cids, dtype=np.uint16)
-        lens = np.fromiter(map(len, datas), dtype=np.uint64, count=n)
-        head = np.empty(n, dtype=MSG_DTYPE)
-        head["op"] = Opcode.MESSAGE
-        head["length"] = lens + (MSG_HEAD_SIZE - REC.size)
-        head["cid"] = cid_a
-        head["seq"] = seqs
-        head["log"] = times
-        head["pub"] = pub_t
-        heads = memoryview(head.tobytes())
+        lens_l = list(map(len, datas))
         w = MSG_HEAD_SIZE
+        # message headers by struct, then each header followed by its data
         parts: list[Any] = [None] * (2 * n)
-        parts[0::2] = [heads[i : i + w] for i in range(0, n * w, w)]
+        parts[0::2] = map(MSG_HEAD.pack, itertools.repeat(Opcode.MESSAGE),
+                          [ln + (w - REC.size) for ln in lens_l], cids, seqs, log_t, pub_t)
         parts[1::2] = datas
         records = b"".join(parts)
-        offs = np.zeros(n, dtype=np.uint64)
-        np.cumsum(lens[:-1] + w, out=offs[1:])
-        t_min, t_max = int(times.min()), int(times.max())
+        offs_l = list(itertools.accumulate([ln + w for ln in lens_l[:-1]], initial=0))
+        t_min, t_max = min(log_t), max(log_t)
         compressed: bytes = compressor.compress(records)
         start = self.pos
         name = b"zstd"
@@ -160,18 +151,20 @@ class McapOut:
             compression="zstd", compressed_size=len(compressed),
             uncompressed_size=len(records))
         mi_start = self.pos
-        uniq, first, counts = np.unique(cid_a, return_index=True, return_counts=True)
-        pairs = np.empty((n, 2), dtype="<u8")
+        # per channel, in order of first appearance: (log time, offset) of its messages
+        entries: dict[int, list[int]] = {}
+        for cid, t, off in zip(cids, log_t, offs_l, strict=True):
+            e = entries.get(cid)
+            if e is None:
+                e = entries[cid] = []
+            e += (t, off)
         parts = []
         pos = mi_start
-        for i in np.argsort(first, kind="stable").tolist():
-            cid, m = int(uniq[i]), int(counts[i])
-            sel = cid_a == cid
-            pairs[:m, 0] = times[sel]
-            pairs[:m, 1] = offs[sel]
+        for cid, e in entries.items():
+            m = len(e) // 2
             index.message_index_offsets[cid] = pos
             rec = MI_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + 16 * m, cid, 16 * m)
-            parts += [rec, pairs[:m].tobytes()]
+            parts += [rec, struct.pack(f"<{2 * m}Q", *e)]
             pos += len(rec) + 16 * m
             self._counts[cid] = self._counts.get(cid, 0) + m
         self._emit(b"".join(parts))
@@ -180,7 +173,7 @@ class McapOut:
         self._messages += n
         self._t_min = t_min if self._t_min is None else min(self._t_min, t_min)
         self._t_max = max(self._t_max, t_max)
-        return records, offs
+        return records, offs_l
 
     def finish(self) -> None:
         """DataEnd with the data section CRC, the summary, the footer with its CRC, magic."""
