@@ -26,6 +26,7 @@ Refits never jump the emitted times: the change is slewed away, ``slew`` periods
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
@@ -51,6 +52,15 @@ def _lower_hull(x: FloatArray, y: FloatArray) -> list[int]:
                 break
         hull.append(i)
     return hull
+
+
+def _run_starts(sorted_keys: IntArray) -> IntArray:
+    """Where each run of equal keys starts in a sorted array: the first of each value (what
+    ``np.unique(..., return_index=True)`` finds, without its sort)."""
+    new = np.empty(sorted_keys.shape[0], dtype=bool)
+    new[:1] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=new[1:])
+    return np.flatnonzero(new)
 
 
 class SampleTimeModel:
@@ -83,6 +93,7 @@ class SampleTimeModel:
         self._steady = 0.3  # spread of quarter floors, periods, for a short stretch
         self._lever = 2.0  # fitted span, in post stretches, before steps are judged
         self._quarters = 8  # quarter stretches of history whose floors must stay close
+        self._quarter_steps = np.arange(self._quarters, -1, -1)
         self._settle_ns = settle_s * 1e9
         self._refit_ns = refit_s * 1e9
         self._chunk_ns = chunk_s * 1e9
@@ -165,9 +176,9 @@ class SampleTimeModel:
         self._T = np.concatenate([self._T, (t - self._t0).astype(np.float64)])
         self._C = np.concatenate([self._C, cum.astype(np.float64)])
         self._span_ns = float(self._T[-1])
-        old = self._T[-1] - self._window_ns > self._T
-        if old.any():
-            cut = int(np.argmin(old))
+        # reads older than the window (the times increase: a prefix) are let go
+        cut = int(np.searchsorted(self._T, self._T[-1] - self._window_ns))
+        if cut:
             self._K, self._T, self._C = self._K[cut:], self._T[cut:], self._C[cut:]
 
         m = t.size
@@ -226,14 +237,14 @@ class SampleTimeModel:
         # hull edge (two floors a few seconds apart) when read and write cadences beat.
         chunk = self._chunk_ns if span >= 3 * self._chunk_ns else self._bucket_ns
         bucket = ((T - T[0]) // chunk).astype(np.int64)
-        starts = np.flatnonzero(np.diff(bucket, prepend=-1))
+        starts = _run_starts(bucket)
         counts = np.diff(np.append(starts, T.size))
         x_mean = float(K.mean()) - k_ref
         for _ in range(4):
             r = T - (a + b * K)
             lows = np.minimum.reduceat(r, starts)
             at_low = np.flatnonzero(r == np.repeat(lows, counts))
-            pick = at_low[np.unique(bucket[at_low], return_index=True)[1]]  # one per stretch
+            pick = at_low[_run_starts(bucket[at_low])]  # one per stretch
             x, y = K[pick] - k_ref, r[pick]
             if chunk == self._chunk_ns:
                 xc = x - x.mean()
@@ -328,11 +339,11 @@ class SampleTimeModel:
         self._warm_T = float(T[-1])
         r = T - (self._a + self._b * K)
         bucket = ((T - T[0]) // self._warm_chunk_ns).astype(np.int64)
-        starts = np.flatnonzero(np.diff(bucket, prepend=-1))
+        starts = _run_starts(bucket)
         counts = np.diff(np.append(starts, T.size))
         lows = np.minimum.reduceat(r, starts)
         at_low = np.flatnonzero(r == np.repeat(lows, counts))
-        pick = at_low[np.unique(bucket[at_low], return_index=True)[1]]  # one per stretch
+        pick = at_low[_run_starts(bucket[at_low])]  # one per stretch
         x, y = K[pick] - K[pick[0]], r[pick]
         n = x.size
         # splits c (the step before floor c) with 2 floors or more each side, before the
@@ -395,11 +406,13 @@ class SampleTimeModel:
         for cand in self._posts_ns[:-1]:
             # the history ends before the stretch ahead of the post one, so that a drop
             # between them does not spoil it
-            edges = now - 2 * cand - 0.25 * cand * np.arange(self._quarters, 0, -1)
+            # the quarters' edges, then the history's end (now - 2 cand, the last one)
+            edges = now - 2 * cand - 0.25 * cand * self._quarter_steps
             if edges[0] < T[0]:
                 break
-            idx = np.searchsorted(T, np.append(edges, now - 2 * cand))
-            if np.any(np.diff(idx) < 2):
+            idx = np.searchsorted(T, edges)
+            at = idx.tolist()  # a few numbers: plain Python beats numpy's set-up
+            if any(b - a < 2 for a, b in itertools.pairwise(at)):
                 continue
             floors = np.minimum.reduceat(r[: idx[-1]], idx[:-1])
             if float(floors.max() - floors.min()) < self._steady:
