@@ -142,10 +142,6 @@ _COLUMN_ORDER: tuple[str, ...] = (
 )
 
 
-#: One frame type's rows in a table and its physical values by column.
-_TypeRows = tuple[NDArray[np.intp], dict[str, NDArray[np.float64]]]
-
-
 @dataclass
 class Frames:
     """Every valid frame of one feed, kept raw; physical values are computed on demand."""
@@ -181,25 +177,29 @@ class Frames:
         """The TYPE bytes that occur, in ascending order."""
         return np.flatnonzero(np.bincount(self.type, minlength=256)).tolist()
 
-    def _columns(self, present: list[int]) -> list[_TypeRows]:
-        """Per frame type of ``present`` its rows and their physical values by column."""
-        fs = self.gyro_full_scale_dps
-        parts = []
+    def _columns(self, present: list[int]
+                 ) -> dict[str, tuple[NDArray[np.float64], NDArray[np.bool_]]]:
+        """Each physical column of the frame types ``present``: its values, and which rows
+        hold one (those of its types). No gather and no scatter: each type's formulas run
+        over every row (the words are column-major, so that is a few contiguous passes);
+        what a row of another type holds is never read. Columns of one type share one
+        validity array."""
+        cols: dict[str, tuple[NDArray[np.float64], NDArray[np.bool_]]] = {}
         for t in present:
-            rows = np.flatnonzero(self.type == t)
-            if rows.size:  # only this type's rows and payload words are widened to float64
-                used = N_WORDS if t in PACKET_TYPES else 4
-                parts.append((rows, _physical(t, self.words[rows, :used], fs)))
-        return parts
+            of_t = self.type == t
+            used = N_WORDS if t in PACKET_TYPES else 4
+            for name, v in _physical(t, self.words[:, :used], self.gyro_full_scale_dps).items():
+                if name in cols:  # a column two types share (temp_c, the 0x61 packet's)
+                    was, valid = cols[name]
+                    cols[name] = (np.where(of_t, v, was), valid | of_t)
+                else:
+                    cols[name] = (v, of_t)
+        return {c: cols[c] for c in value_columns(present)}
 
     def values(self) -> dict[str, NDArray[np.float64]]:
         """Physical values by column (NaN where a frame's type has no such value)."""
-        present = self.types_present()
-        cols = {c: np.full(len(self), np.nan) for c in value_columns(present)}
-        for rows, vals in self._columns(present):
-            for name, v in vals.items():
-                cols[name][rows] = v
-        return cols
+        return {name: np.where(valid, v, np.nan)
+                for name, (v, valid) in self._columns(self.types_present()).items()}
 
     def to_arrow(self, types: list[int] | None = None) -> pa.Table:
         """The ``daq decode`` table as Arrow: offset, type (dictionary-encoded "0x51", ...),
@@ -207,10 +207,8 @@ class Frames:
 
         ``types``: the frame types whose columns the table has (default: those present), so
         that tables of consecutive parts of one capture share a schema. Built with array
-        operations only, none of them a gather or a scatter: each type's formulas run over
-        every row (the words are column-major, so that is a few contiguous passes), and a
-        column's validity bitmap says which rows are of its type; what a null slot holds is
-        never read.
+        operations only (``_columns``); a column's validity bitmap says which rows are of
+        its types.
         """
         import pyarrow as pa
 
@@ -227,26 +225,14 @@ class Frames:
                 pa.Array.from_buffers(pa.string(), len(texts),
                                       [None, pa.py_buffer(ends), pa.py_buffer(b"".join(texts))])),
         }
-        values: dict[str, NDArray[np.float64]] = {}
-        valid: dict[str, NDArray[np.bool_]] = {}
-        for t in present:
-            of_t = self.type == t
-            used = N_WORDS if t in PACKET_TYPES else 4
-            for name, v in _physical(t, self.words[:, :used], self.gyro_full_scale_dps).items():
-                if name in values:  # a column two types share (temp_c, the 0x61 packet's)
-                    values[name] = np.where(of_t, v, values[name])
-                    valid[name] = valid[name] | of_t
-                else:
-                    values[name], valid[name] = v, of_t
         bitmaps: dict[int, tuple[pa.Buffer, int]] = {}  # columns of one type share theirs
-        for name in value_columns(present):
-            mask = valid[name]
-            if id(mask) not in bitmaps:
-                bitmaps[id(mask)] = (pa.py_buffer(np.packbits(mask, bitorder="little")),
-                                     n - int(np.count_nonzero(mask)))
-            bitmap, nulls = bitmaps[id(mask)]
-            arrays[name] = _over(values[name].astype(np.float64, copy=False), pa.float64(),
-                                 bitmap, nulls)
+        for name, (values, valid) in self._columns(present).items():
+            if id(valid) not in bitmaps:
+                bitmaps[id(valid)] = (pa.py_buffer(np.packbits(valid, bitorder="little")),
+                                      n - int(np.count_nonzero(valid)))
+            bitmap, nulls = bitmaps[id(valid)]
+            arrays[name] = _over(values.astype(np.float64, copy=False), pa.float64(), bitmap,
+                                 nulls)
         return pa.table(arrays)
 
     def to_pandas(self) -> pd.DataFrame:
