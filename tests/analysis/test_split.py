@@ -21,6 +21,7 @@ from analysis.report.session import write_session_report
 from analysis.split import Helper, HelperError, available
 from analysis.trials import AnalysisError, SessionAnalysis, analyze_session
 from tests.analysis.synth import write_session
+from tests.processes import children
 
 pytestmark = pytest.mark.skipif(not available(), reason="the helper process needs fork")
 
@@ -133,14 +134,6 @@ def test_leaving_on_ctrl_c_stops_the_helper_at_once() -> None:
     assert time.monotonic() - t < 5  # terminated, not waited for
 
 
-def _children(pid: int) -> list[int]:
-    try:
-        with open(f"/proc/{pid}/task/{pid}/children") as f:
-            return [int(x) for x in f.read().split()]
-    except FileNotFoundError:
-        return []
-
-
 def test_ctrl_c_during_analyze_leaves_no_process(tmp_path: Path) -> None:
     """Ctrl-C (SIGINT to the terminal's process group) once the helper runs: exit 130 without
     a traceback, and neither process left."""
@@ -150,7 +143,7 @@ def test_ctrl_c_during_analyze_leaves_no_process(tmp_path: Path) -> None:
     deadline = time.monotonic() + 60
     helpers: list[int] = []
     while not helpers and proc.poll() is None and time.monotonic() < deadline:
-        helpers = _children(proc.pid)
+        helpers = children(proc.pid)
         time.sleep(0.01)
     assert helpers, "the helper process never started"
     os.killpg(proc.pid, signal.SIGINT)

@@ -33,6 +33,8 @@ import pytest
 import zstandard
 from mcap.reader import make_reader
 
+from tests.processes import children
+
 REPEATS = 3
 RATIO_TARGET = 1.5
 RATIO_BAR = 3.0
@@ -108,14 +110,6 @@ def _peak_mb(pid: int) -> float | None:
     return None
 
 
-def _children(pid: int) -> list[int]:
-    try:
-        with open(f"/proc/{pid}/task/{pid}/children") as f:
-            return [int(x) for x in f.read().split()]
-    except OSError:
-        return []
-
-
 def _timed(cmd: list[str]) -> tuple[float, float, float]:
     """Wall time (s) of one command run as a subprocess, its own peak RSS and the sum of its
     child processes' peaks (MB; a child's read every 20 ms while it runs)."""
@@ -126,7 +120,7 @@ def _timed(cmd: list[str]) -> tuple[float, float, float]:
 
     def watch() -> None:
         while not done.is_set():
-            for pid in _children(proc.pid):
+            for pid in children(proc.pid):
                 mb = _peak_mb(pid)
                 if mb is not None:
                     peaks[pid] = max(peaks.get(pid, 0.0), mb)
