@@ -61,10 +61,12 @@ def fig_locations(an: SessionAnalysis, curves: pd.DataFrame) -> Rendered:
         ax.set_title(posture_label(post), color=color)
         band(ax)
         ax.label_outer()
-    axes[0].legend(fontsize=6.5, loc="best")
+    # one key to the line styles, under the panels (inside one, it covered the curves)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=6.5)
     suptitle(fig, f"Subject {an.subject}: seat-to-head transmissibility at forehead, "
                    "back of head and their mean")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     return render(fig)
 
 
