@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # pandas only for the tables (not in the helper's or a worker
     import pandas as pd
 
     from analysis.split import Helper
+    from daq.session.contents import Damage
 
 #: Where STHT is reported: each head sensor, and ``head``, the mean of their two STHTs.
 LOCATIONS: tuple[str, ...] = (*HEAD_PLACEMENTS, "head")
@@ -402,10 +403,13 @@ def extract_windows(session: Any, records: list[Any], *, dose_records: list[Any]
 TRIALS_PER_PASS = 10
 
 
-def trial_results(session: Any, records: list[Any]) -> list[TrialResult]:
+def trial_results(session: Any, records: list[Any]) -> tuple[list[TrialResult], list[Damage]]:
     """``analyze_trial`` of each completed record (in order), reading their windows (the
     seat's too) a few trials at a time, so that memory stays small whatever their number:
-    the share of the trials a helper process analyses (``analysis.split``)."""
+    the share of the trials a helper process analyses (``analysis.split``). With them, the
+    file's damaged parts as ``session`` knows them after the reading (a helper's copy of the
+    session may find a chunk that changed since the file was opened; this process's does not
+    see it)."""
     from analysis.split import trim_heap
 
     out: list[TrialResult] = []
@@ -415,7 +419,20 @@ def trial_results(session: Any, records: list[Any]) -> list[TrialResult]:
         out += [analyze_trial(_records_meta(r), w) for r, w in zip(part, found, strict=True)]
         del found
         trim_heap()
-    return out
+    return out, list(session.damages)
+
+
+def damage_warning(session: Any) -> str:
+    """What a damaged file means for its analysis, in one line (``daq info`` lists it all)."""
+    t0 = session.start_ns or 0
+    parts = [d.describe(t0) for d in session.damages[:2]]
+    if len(session.damages) > 2:
+        parts.append(f"and {len(session.damages) - 2} more")
+    n = len(session.damages)
+    return (f"the session file is damaged: {n} part{'s' if n > 1 else ''} could not be read "
+            f"({'; '.join(parts)}); a trial whose steady window lost samples there is listed "
+            "as invalid, every other trial is analysed as recorded (`daq info FILE` lists "
+            "what was lost, `daq recover FILE` writes a clean copy)")
 
 
 def subject_of(metadata: dict[str, dict[str, str]], fallback: str) -> str:
@@ -478,7 +495,11 @@ def analyze_session(path: str, helper: Helper | None = None) -> SessionAnalysis:
                                                                    strict=True)]
     del found
     if k and helper is not None:
-        analysed = helper.result() + analysed
+        theirs, damages = helper.result()
+        analysed = theirs + analysed
+        session.damages += [d for d in damages if d not in session.damages]
+    if session.damages:
+        warnings.append(damage_warning(session))
     results_of = iter(analysed)
     results = [next(results_of) if rec.status == Outcome.COMPLETED
                and rec.hold_start_ns is not None and rec.hold_end_ns is not None

@@ -100,6 +100,9 @@ def run_group(paths: list[Path], out: Path, fit: bool, jobs: int | None, schedul
             raise fail(f"{p} is given twice (as {seen[p.resolve()]}); give each session "
                        "file once")
         seen[p.resolve()] = p
+    if len(paths) < 2:  # said before the analysis, not after it
+        raise fail("paired statistics need at least two subjects: give the session files of "
+                   "two or more (`analyze session FILE` analyses one session)")
     check_out_dir(out)
     n_jobs = jobs or default_jobs()
     if not scheduler:  # bound the local workers' memory by what the machine has

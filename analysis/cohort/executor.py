@@ -32,10 +32,10 @@ class ExecutorError(Exception):
 
 
 #: A worker's peak resident memory for a session file of S bytes, about BASE + PER_BYTE x S:
-#: fitted to two measured points (a 33 MB demo session: ~300 MiB; the 486 MB full study:
-#: 1115 MiB), rounded up.
-WORKER_BASE_BYTES = 300 * 2**20
-WORKER_PER_FILE_BYTE = 1.8
+#: fitted to two measured points (``analyze_task``'s own peak: a 33 MB demo session 171-177
+#: MiB, the 486 MB full study 698 MiB), rounded up (the estimate is 201 and 762 MiB).
+WORKER_BASE_BYTES = 160 * 2**20
+WORKER_PER_FILE_BYTE = 1.3
 
 
 def worker_memory_bytes(largest_file_bytes: int) -> int:

@@ -296,10 +296,12 @@ def test_cache_key_covers_all_the_code_a_session_analysis_runs() -> None:
 def test_local_workers_are_as_many_as_the_memory_holds() -> None:
     from analysis.cohort.executor import fit_jobs, worker_memory_bytes
 
-    full_study = worker_memory_bytes(486_000_000)  # measured peak: 1115 MiB
-    assert 1115 * 2**20 <= full_study <= 1.3 * 1115 * 2**20
+    full_study = worker_memory_bytes(486_000_000)  # measured peak: 698 MiB
+    assert 698 * 2**20 <= full_study <= 1.3 * 698 * 2**20
+    demo = worker_memory_bytes(33_200_000)  # measured peak: 171-177 MiB
+    assert 177 * 2**20 <= demo <= 1.3 * 177 * 2**20
     assert fit_jobs(4, full_study, 16 * 2**30) == (4, "")
-    n, why = fit_jobs(4, full_study, 3 * 2**30)
+    n, why = fit_jobs(4, full_study, 1600 * 2**20)
     assert n == 2
     assert "running 2" in why
     assert fit_jobs(4, full_study, 2**20)[0] == 1  # never fewer than one

@@ -12,8 +12,11 @@ import pandas as pd
 import pytest
 
 from analysis.report.session import write_session_report
-from analysis.trials import AnalysisError, analyze_session
+from analysis.trials import AnalysisError, analyze_session, trial_results
+from daq.events import Outcome
+from daq.session import open_session
 from tests.analysis.synth import write_session
+from tests.daq.damage import DAMAGES, chunk_data_at, group_chunks, study_items, write_study
 
 H = {"a0": 1.6 * np.exp(-0.4j), "a1": 1.2 * np.exp(-0.3j)}
 
@@ -138,6 +141,52 @@ def test_truncated_session_analyses_what_is_there(session_file: Path, tmp_path: 
     assert an.truncated
     assert 0 < len(an.usable()) < 12
     assert any("truncated" in w for w in an.warnings)
+
+
+def _numbers(an: object) -> dict[str, dict[str, float]]:
+    return {r.trial_id: r.stht for r in an.usable()}  # type: ignore[attr-defined]
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A session as ``daq run`` writes one (raw bytes, preview, samples, events; 4 trials)."""
+    return write_study(tmp_path_factory.mktemp("study") / "study.mcap",
+                       study_items(trials=4, trial_s=8.0))
+
+
+def test_damaged_session_says_so_and_keeps_the_other_trials(study: Path,
+                                                            tmp_path: Path) -> None:
+    intact = analyze_session(str(study))
+    assert len(_numbers(intact)) == 4
+    assert not any("damaged" in w for w in intact.warnings)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(DAMAGES["raw-chunk"](study, study.read_bytes()).data)
+    an = analyze_session(str(bad))
+    said = [w for w in an.warnings if w.startswith("the session file is damaged")]
+    assert len(said) == 1, an.warnings
+    assert "1 part could not be read" in said[0]
+    assert "/raw/" in said[0]
+    assert _numbers(an) == _numbers(intact)  # only raw bytes lost: every trial as before
+
+
+def test_trial_results_return_the_damage_their_reading_found(study: Path,
+                                                             tmp_path: Path) -> None:
+    """A helper process reads with its own copy of the session: what its reading found
+    wrong (a chunk changed since the file was opened) travels back with its results."""
+    path = tmp_path / "changing.mcap"
+    data = study.read_bytes()
+    path.write_bytes(data)
+    session = open_session(path)
+    assert session.indexed
+    assert not session.damaged
+    ci = group_chunks(path, "/samples/")[0]
+    at = chunk_data_at(data, ci)
+    with path.open("r+b") as f:  # the chunk's compressed bytes overwritten after opening
+        f.seek(at)
+        f.write(bytes(ci.compressed_size))  # type: ignore[attr-defined]
+    done = [r for r in session.trials() if r.status == Outcome.COMPLETED]
+    _results, damages = trial_results(session, done)
+    assert [d.what.split(" (")[0] for d in damages] == ["chunk changed since the file was opened"]
 
 
 SAMPLE = Path(__file__).parents[2] / "sample_data" / "demo_nominal_200hz.mcap"
