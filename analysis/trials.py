@@ -264,7 +264,8 @@ class SessionAnalysis:
     trials: list[TrialResult]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
-    #: per placement: configured_hz, delivered_hz, samples, lost_samples, lost_pct
+    #: per placement: configured_hz, delivered_hz, samples, lost_samples (by the sensor's
+    #: link), lost_pct, damaged_samples (recorded, in parts of the file that cannot be read)
     sensors: list[dict[str, Any]] = field(default_factory=list)
     #: the hold settings recorded with the trials: hold_s, settle_s, amplitude_mm
     settings: dict[str, Any] = field(default_factory=dict)
@@ -535,7 +536,8 @@ def sensor_table(session: Any, metadata: dict[str, dict[str, str]]) -> list[dict
         expected = st.samples + st.lost_samples
         rows.append({"placement": p, "configured_hz": conf, "delivered_hz": st.delivered_hz,
                      "samples": st.samples, "lost_samples": st.lost_samples,
-                     "lost_pct": 100.0 * st.lost_samples / expected if expected else 0.0})
+                     "lost_pct": 100.0 * st.lost_samples / expected if expected else 0.0,
+                     "damaged_samples": st.damaged_samples})
     return rows
 
 

@@ -176,6 +176,9 @@ def _header(an: SessionAnalysis, n_usable: int) -> str:
                               "delivered rate (Hz)": sig(s["delivered_hz"]),
                               "samples": str(s["samples"]), "lost samples": str(s["lost_samples"]),
                               "lost (%)": fixed(s["lost_pct"], 2)} for s in an.sensors])
+        damaged = [int(s.get("damaged_samples", 0)) for s in an.sensors]
+        if any(damaged):  # recorded, then lost with a damaged part of the file
+            sens["in damaged parts of the file"] = [str(n) for n in damaged]
         out += table_html(sens)
     if an.truncated:
         out += ("<p class='warn'>Truncated recording: the session file ends abruptly (the "

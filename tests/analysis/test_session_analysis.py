@@ -167,6 +167,14 @@ def test_damaged_session_says_so_and_keeps_the_other_trials(study: Path,
     assert "1 part could not be read" in said[0]
     assert "/raw/" in said[0]
     assert _numbers(an) == _numbers(intact)  # only raw bytes lost: every trial as before
+    assert not any(s["damaged_samples"] for s in an.sensors)
+    bad.write_bytes(DAMAGES["samples-chunk-50"](study, study.read_bytes()).data)
+    an = analyze_session(str(bad))
+    assert any("/samples/" in w for w in an.warnings if w.startswith("the session file is"))
+    assert sum(s["damaged_samples"] for s in an.sensors) > 0
+    page = write_session_report(an, tmp_path / "report").html.read_text()
+    assert "in damaged parts of the file" in page  # the sensor table's column
+    assert "the session file is damaged" in page
 
 
 def test_trial_results_return_the_damage_their_reading_found(study: Path,
