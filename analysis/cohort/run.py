@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import (
@@ -45,10 +46,22 @@ class CohortRun:
 
 
 def peak_rss_bytes() -> int:
-    """This process's peak resident memory so far (bytes)."""
+    """This process's peak resident memory so far (bytes): Linux's ``VmHWM``, the peak of the
+    process's own memory since it started. Not ``ru_maxrss``: a process started by another
+    inherits that one's peak in it (Linux carries it across ``exec``), so a worker started
+    from a large process (a notebook, a test run) would report the parent's peak as its own.
+    ``ru_maxrss`` only where there is no ``/proc``."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
     import resource
 
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # KiB on Linux
+    peak = int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    return peak if sys.platform == "darwin" else peak * 1024  # bytes on macOS, KiB elsewhere
 
 
 def analyze_task(path: str) -> tuple[Any, int]:

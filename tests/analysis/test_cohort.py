@@ -308,6 +308,19 @@ def test_local_workers_are_as_many_as_the_memory_holds() -> None:
     assert fit_jobs(2, full_study, None) == (2, "")  # unknown: as asked
 
 
+@pytest.mark.skipif(sys.platform != "linux", reason="Linux's /proc: elsewhere ru_maxrss is read")
+def test_a_workers_peak_memory_is_its_own_not_its_parents() -> None:
+    """Linux carries a parent's peak memory into ``ru_maxrss`` across ``exec``: a process
+    started from this (large) one must still report its own peak."""
+    big = bytearray(512 << 20)
+    big[:: 1 << 12] = b"x" * len(big[:: 1 << 12])  # every page touched: this process's peak
+    del big
+    code = "from analysis.cohort.run import peak_rss_bytes; print(peak_rss_bytes())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parents[2])
+    assert 10 << 20 < int(out.stdout) < 256 << 20
+
+
 def test_a_worker_that_dies_is_one_clear_error(cohort: list[str]) -> None:
     from concurrent.futures import Future
     from concurrent.futures.process import BrokenProcessPool

@@ -8,7 +8,8 @@ that the load of this shared machine hits all alike, each ``REPEATS`` times (med
 - floor: decompressing every chunk of the file (in this process, zstd only, no parsing);
 - ``analyze paper-v3.mcap --out DIR`` as a subprocess, as a user runs it (interpreter start,
   imports, the full report; a helper process when a core is free: ``analysis.split``), its
-  wall time and the peak RSS of its process tree: the command's own (``os.wait4``) plus its
+  wall time and the peak RSS of its process tree: the command's own (``os.wait4``; this
+  process's peak is reset first, or Linux would carry it into the command's) plus its
   helper process's (its ``VmHWM``, read every 20 ms while it runs), the sum of the two peaks
   (pages the two share counted twice: an upper bound);
 - the same with ``--jobs 2`` (two processes, always) and ``--jobs 1`` (one), in the same run;
@@ -33,7 +34,7 @@ import pytest
 import zstandard
 from mcap.reader import make_reader
 
-from tests.processes import children
+from tests.processes import children, peak_mb, reset_peak
 
 REPEATS = 3
 RATIO_TARGET = 1.5
@@ -98,21 +99,10 @@ def _read_as_analyze(path: Path) -> float:
     return time.perf_counter() - t
 
 
-def _peak_mb(pid: int) -> float | None:
-    """A live process's peak resident memory so far (``VmHWM``, MB), None once it is gone."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
-
-
 def _timed(cmd: list[str]) -> tuple[float, float, float]:
     """Wall time (s) of one command run as a subprocess, its own peak RSS and the sum of its
     child processes' peaks (MB; a child's read every 20 ms while it runs)."""
+    reset_peak()  # else the command's ru_maxrss would start at this process's peak
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
     peaks: dict[int, float] = {}
@@ -121,7 +111,7 @@ def _timed(cmd: list[str]) -> tuple[float, float, float]:
     def watch() -> None:
         while not done.is_set():
             for pid in children(proc.pid):
-                mb = _peak_mb(pid)
+                mb = peak_mb(pid)
                 if mb is not None:
                     peaks[pid] = max(peaks.get(pid, 0.0), mb)
             done.wait(0.02)

@@ -14,7 +14,6 @@ message of the same file (the baseline), each the median of repeats, with the ra
 from __future__ import annotations
 
 import os
-import resource
 import statistics
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +26,7 @@ from mcap.reader import make_reader
 from daq.session import SessionWriter, open_session
 from daq.stream import PLACEMENTS, Event, Health, RawChunk, SampleBatch, StreamItem
 from daq.wit.frames import encode_standard
+from tests.processes import peak_mb, reset_peak
 
 RATE_HZ = 1600.0
 DT_NS = 625_000
@@ -144,6 +144,7 @@ def test_session_write_size_and_read_vs_plain_mcap(tmp_path: Path) -> None:
     seconds = _session_s()
     hours = seconds / 3600
     path = tmp_path / "bench.mcap"
+    reset_peak()  # this test's peak, not that of the benchmarks run before it in this process
     write_s, write_cpu_s, messages = _write(path, seconds)
     size_mb = path.stat().st_size / 1e6
 
@@ -166,7 +167,7 @@ def test_session_write_size_and_read_vs_plain_mcap(tmp_path: Path) -> None:
     repeats = 3
     ours_s, n_samples = _median(ours, repeats)
     plain_s, n_messages = _median(plain, repeats)
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_mb = peak_mb() or 0.0
     ratio = ours_s / plain_s
     print(f"\nsession {seconds} s: {messages} messages ({messages / seconds:.0f}/s), "
           f"{n_samples} samples")
