@@ -9,8 +9,8 @@ over a pipe; a job's exception is raised again here, as if the job had run here.
 - Ctrl-C: the helper ignores SIGINT; this process, interrupted, stops it and waits for it
   (``close``), so no process is left behind.
 - A helper that dies (out of memory, killed) is ``HelperError`` naming what it was doing.
-- By default (``when_idle``) only when a core sat idle while the command started: on a busy
-  machine the work stays in one process.
+- By default (``when_idle``) only when a core was free (not used by another process) while the
+  command started: on a busy machine the work stays in one process.
 - Inside a cohort worker (``analyze group``, the demo) no helper is made: those already run
   one process per core (``analysis.cohort.executor``).
 
@@ -99,8 +99,23 @@ def idle_cpu_s() -> float | None:
         return None
 
 
-#: The share of a core that must have sat idle, on average, between a ``Helper``'s creation
-#: and its start for it to fork (``when_idle``).
+def own_cpu_s() -> float:
+    """CPU seconds this process has used (every thread of it, user and system)."""
+    t = os.times()
+    return t.user + t.system
+
+
+def free_cores(ncpu: int, idle_cores: float, own_cores: float) -> float:
+    """The cores a helper could have had, on average over a stretch of time: the machine's
+    ``ncpu`` less this process's own core and what other processes used, which is the time
+    the cores were not idle less this process's own (``own_cores``: its threads, numpy's or
+    zstd's, may keep more than one core busy while it starts; that is not another's work)."""
+    others = max(0.0, ncpu - idle_cores - own_cores)
+    return max(0.0, ncpu - 1 - others)
+
+
+#: The share of a core that must have been free, on average, between a ``Helper``'s creation
+#: and its start for it to fork (``when_idle``; ``free_cores``).
 IDLE_CORE_MIN = 0.5
 
 
@@ -109,8 +124,8 @@ class Helper:
     with :meth:`submit`, each answered by :meth:`result` in order. A context manager: leaving
     it stops the process (at once when leaving on an exception or Ctrl-C).
 
-    ``when_idle``: fork only if, from this object's creation to :meth:`start`, the machine's
-    cores sat idle ``IDLE_CORE_MIN`` of the time or more (a core free for the helper). On a
+    ``when_idle``: fork only if, from this object's creation to :meth:`start`, a core was
+    free for the helper ``IDLE_CORE_MIN`` of the time or more (``free_cores``). On a
     machine busy with other work the second process would only share this one's time (the
     kernel gives each terminal session its share) and cost the work it repeats: one process
     is then faster."""
@@ -120,8 +135,8 @@ class Helper:
         self.enabled = enabled and available()
         self.preload = preload  #: modules the helper imports once its first job is done
         self.when_idle = when_idle
-        self._since = (time.monotonic(), idle_cpu_s())
-        self.idle_cores: float | None = None  #: the idle cores measured at start (when_idle)
+        self._since = (time.monotonic(), idle_cpu_s(), own_cpu_s())
+        self.free_cores: float | None = None  #: the free cores measured at start (when_idle)
         self._proc: Any = None
         self._conn: Any = None
         self._doing: list[str] = []
@@ -143,12 +158,13 @@ class Helper:
         if not self.enabled or self._proc is not None:
             return False
         if self.when_idle:
-            t0, idle0 = self._since
+            t0, idle0, own0 = self._since
             idle, dt = idle_cpu_s(), time.monotonic() - t0
             if idle is None or idle0 is None or dt <= 0:
                 return False
-            self.idle_cores = (idle - idle0) / dt
-            if self.idle_cores < IDLE_CORE_MIN:
+            self.free_cores = free_cores(os.cpu_count() or 1, (idle - idle0) / dt,
+                                         (own_cpu_s() - own0) / dt)
+            if self.free_cores < IDLE_CORE_MIN:
                 return False
         ctx = multiprocessing.get_context("fork")
         mine, theirs = ctx.Pipe()

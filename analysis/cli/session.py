@@ -84,7 +84,7 @@ def run_session(path: Path, out: Path | None, rerun: Path | None, rerun_view: bo
                 full_rate: bool = False, jobs: int | None = None) -> None:
     """Analyse one session and write its report (the body of ``analyze session``): on two
     processes (``analysis.split``) with ``jobs`` 2 or more; by default (None) when this process
-    has two cores and one of them sat idle while it started."""
+    has two cores and one of them was free (no other process used it) while it started."""
     from analysis.cohort.executor import default_jobs
     from analysis.report import submit_figures
     from analysis.split import Helper, HelperError

@@ -165,9 +165,22 @@ def test_when_idle_forks_only_with_a_core_free(monkeypatch: pytest.MonkeyPatch, 
     with Helper(when_idle=True) as helper:
         time.sleep(0.05)
         assert helper.start("sleeping", time.sleep, 0) is forks
-        assert helper.idle_cores is not None
-        assert helper.idle_cores >= 0
+        assert helper.free_cores is not None
+        assert helper.free_cores >= 0
         assert helper.running is forks
+
+
+def test_a_core_is_free_when_only_this_process_kept_the_other_busy() -> None:
+    """While ``analyze`` starts, its own threads (numpy's, zstd's) may keep 1.3-1.5 of two
+    cores busy (measured); only other processes' use counts against a helper."""
+    from analysis.split import free_cores
+
+    assert free_cores(2, idle_cores=0.55, own_cores=1.45) == pytest.approx(1.0)
+    assert free_cores(2, idle_cores=1.0, own_cores=1.0) == pytest.approx(1.0)
+    assert free_cores(2, idle_cores=0.0, own_cores=1.0) == pytest.approx(0.0)  # one other
+    assert free_cores(2, idle_cores=0.3, own_cores=1.0) == pytest.approx(0.3)
+    assert free_cores(4, idle_cores=0.0, own_cores=1.0) == pytest.approx(0.0)
+    assert free_cores(4, idle_cores=1.0, own_cores=1.0) == pytest.approx(1.0)  # two others
 
 
 def test_analyze_whose_helper_dies_says_so_in_one_line(tmp_path: Path,
