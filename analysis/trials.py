@@ -433,7 +433,7 @@ def damage_warning(session: Any) -> str:
     return (f"the session file is damaged: {n} part{'s' if n > 1 else ''} could not be read "
             f"({'; '.join(parts)}); a trial whose steady window lost samples there is listed "
             "as invalid, every other trial is analysed as recorded (`daq info FILE` lists "
-            "what was lost, `daq recover FILE` writes a clean copy)")
+            "what was lost, `daq recover FILE --out FIXED` writes a clean copy)")
 
 
 def subject_of(metadata: dict[str, dict[str, str]], fallback: str) -> str:
