@@ -226,6 +226,25 @@ class Export:
     subjects: dict[str, str] = field(default_factory=dict)  #: session subject id -> BIDS label
     sessions: int = 0
     motion_bytes: int = 0
+    #: what a reader of the dataset must know about a session file (damaged, cut short)
+    warnings: list[str] = field(default_factory=list)
+
+
+def session_warning(s: Any) -> str | None:
+    """Why a session's motion files are not its whole recording (None: they are)."""
+    what = []
+    if s.damages:
+        n = len(s.damages)
+        lost = [f"{p}: {st.damaged_samples}" for p, st in s.sensor_stats.items()
+                if st.damaged_samples]
+        what.append(f"{n} part{'s' if n > 1 else ''} of it could not be read"
+                    + (f" (their samples are rows of n/a in the motion files: "
+                       f"{', '.join(lost)})" if lost else ""))
+    if s.truncated:
+        what.append("it is cut short (the recording was interrupted; exported up to the cut)")
+    if not what:
+        return None
+    return f"{s.path}: {'; '.join(what)}; `daq info` lists what was lost"
 
 
 def subject_labels(ids: Sequence[str], pseudonymize: bool) -> dict[str, str]:
@@ -276,6 +295,8 @@ def export_dataset(paths: Sequence[Path], out: Path, *, authors: Sequence[str] =
             task = layout.label(meta.get("protocol", {}).get("name") or "record", "protocol")
             result.motion_bytes += export_session(s, out, sub, str(k), task,
                                                   institution or Institution())
+            if (why := session_warning(s)) is not None:
+                result.warnings.append(why)
             rows.append([f"ses-{k}", acq_time(meta),
                          meta.get("session", {}).get("session_id", "n/a")])
             facts = {**meta.get("subject", {})}

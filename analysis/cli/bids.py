@@ -31,6 +31,7 @@ def run_export(paths: list[Path], out: Path, authors: list[str], institution: st
     from analysis.bids import validate as bv
     from analysis.bids.export import Institution, export_dataset
     from analysis.bids.layout import BidsError
+    from analysis.cli.session import warn
 
     _target(out, force)
     tmp = out.with_name(out.name + ".partial")
@@ -55,6 +56,8 @@ def run_export(paths: list[Path], out: Path, authors: list[str], institution: st
         shutil.rmtree(tmp, ignore_errors=True)
     typer.echo(f"BIDS dataset: {out} ({len(result.subjects)} subject(s), {result.sessions} "
                f"session(s), {result.motion_bytes / 1e6:.0f} MB of motion data)")
+    for w in result.warnings:
+        warn(w)
     if pseudonymize:
         typer.echo(f"pseudonym key (keep it apart from the dataset): {key}")
     if not validate:

@@ -16,10 +16,11 @@ import pytest
 from typer.testing import CliRunner
 
 from analysis.bids import validate as bv
-from analysis.bids.export import CHANNELS
+from analysis.bids.export import CHANNELS, export_dataset
 from analysis.cli import app
 from daq.session import SessionWriter, open_session
 from daq.stream import Event, SampleBatch
+from tests.daq.damage import DAMAGES, write_study
 
 SAMPLE = Path(__file__).parents[2] / "sample_data" / "demo_nominal_200hz.mcap"
 LOST = range(130, 167)  # seat samples lost in transmission in the synthetic session
@@ -121,7 +122,27 @@ def export(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
                                    "--institution", "Example University", "--no-validate"])
     assert res.exit_code == 0, res.output
     assert "2 subject(s), 2 session(s)" in res.output
+    assert "warning" not in res.output  # intact files: their motion files are the recording
     return out, gap
+
+
+def test_a_damaged_session_is_exported_with_a_warning_of_its_n_a_rows(tmp_path: Path) -> None:
+    study = write_study(tmp_path / "study.mcap")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(DAMAGES["samples-chunk-50"](study, study.read_bytes()).data)
+    s = open_session(bad)
+    (placement, stats), = [(p, st) for p, st in s.sensor_stats.items() if st.damaged_samples]
+    result = export_dataset([bad], tmp_path / "dataset")
+    assert len(result.warnings) == 1
+    assert "1 part of it could not be read" in result.warnings[0]
+    assert f"{placement}: {stats.damaged_samples}" in result.warnings[0]
+    motion = next((tmp_path / "dataset").rglob(f"*tracksys-{placement}_motion.tsv"))
+    rows = motion.read_text().splitlines()
+    assert sum(r.startswith("n/a") for r in rows) == stats.damaged_samples
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(DAMAGES["cut-50"](study, study.read_bytes()).data)
+    (said,) = export_dataset([cut], tmp_path / "cut-dataset").warnings
+    assert "cut short" in said
 
 
 def test_official_validator_finds_no_error(export: tuple[Path, Path], tmp_path: Path) -> None:
