@@ -425,15 +425,12 @@ def trial_results(session: Any, records: list[Any]) -> tuple[list[TrialResult], 
 
 def damage_warning(session: Any) -> str:
     """What a damaged file means for its analysis, in one line (``daq info`` lists it all)."""
-    t0 = session.start_ns or 0
-    parts = [d.describe(t0) for d in session.damages[:2]]
-    if len(session.damages) > 2:
-        parts.append(f"and {len(session.damages) - 2} more")
     n = len(session.damages)
     return (f"the session file is damaged: {n} part{'s' if n > 1 else ''} could not be read "
-            f"({'; '.join(parts)}); a trial whose steady window lost samples there is listed "
-            "as invalid, every other trial is analysed as recorded (`daq info FILE` lists "
-            "what was lost, `daq recover FILE --out FIXED` writes a clean copy)")
+            f"({session.damaged_parts(session.start_ns or 0, most=2)}); a trial whose steady "
+            "window lost samples there is listed as invalid, every other trial is analysed as "
+            "recorded (`daq info FILE` lists what was lost, `daq recover FILE --out FIXED` "
+            "writes a clean copy)")
 
 
 def subject_of(metadata: dict[str, dict[str, str]], fallback: str) -> str:

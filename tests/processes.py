@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from analysis.cohort.run import vm_hwm_bytes
+
 
 def children(pid: int) -> list[int]:
     """The ids of ``pid``'s child processes (none once it is gone)."""
@@ -14,14 +16,8 @@ def children(pid: int) -> list[int]:
 
 def peak_mb(pid: int | str = "self") -> float | None:
     """A live process's peak resident memory so far (``VmHWM``, MB), None once it is gone."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
+    peak = vm_hwm_bytes(pid)
+    return None if peak is None else peak / 2**20
 
 
 def reset_peak() -> None:

@@ -45,19 +45,28 @@ class CohortRun:
     warnings: list[str] = field(default_factory=list)
 
 
-def peak_rss_bytes() -> int:
-    """This process's peak resident memory so far (bytes): Linux's ``VmHWM``, the peak of the
-    process's own memory since it started. Not ``ru_maxrss``: a process started by another
-    inherits that one's peak in it (Linux carries it across ``exec``), so a worker started
-    from a large process (a notebook, a test run) would report the parent's peak as its own.
-    ``ru_maxrss`` only where there is no ``/proc``."""
+def vm_hwm_bytes(pid: int | str = "self") -> int | None:
+    """A live process's peak resident memory since it started (Linux's ``VmHWM``, bytes);
+    None where there is no ``/proc`` or once the process is gone."""
     try:
-        with open("/proc/self/status", encoding="ascii") as f:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
             for line in f:
                 if line.startswith("VmHWM:"):
                     return int(line.split()[1]) * 1024  # kB
     except (OSError, ValueError, IndexError):
-        pass
+        return None
+    return None
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory so far (bytes): ``vm_hwm_bytes``, the peak of the
+    process's own memory since it started. Not ``ru_maxrss``: a process started by another
+    inherits that one's peak in it (Linux carries it across ``exec``), so a worker started
+    from a large process (a notebook, a test run) would report the parent's peak as its own.
+    ``ru_maxrss`` only where there is no ``/proc``."""
+    own = vm_hwm_bytes()
+    if own is not None:
+        return own
     import resource
 
     peak = int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)

@@ -112,12 +112,18 @@ class Session:
         """Whether any part of the file could not be used."""
         return bool(self.damages)
 
+    def damaged_parts(self, t0_ns: int = 0, most: int = 3) -> str:
+        """The damaged parts in one line: the first ``most`` (times in s since ``t0_ns``),
+        then how many more ("" when there is none)."""
+        parts = [d.describe(t0_ns) for d in self.damages[:most]]
+        if len(self.damages) > most:
+            parts.append(f"and {len(self.damages) - most} more damaged parts")
+        return "; ".join(parts)
+
     @property
     def damage(self) -> str:
         """What is wrong with the file, in one line ("" for a complete, intact file)."""
-        parts = [str(d) for d in self.damages[:3]]
-        if len(self.damages) > 3:
-            parts.append(f"and {len(self.damages) - 3} more damaged parts")
+        parts = [self.damaged_parts()] if self.damages else []
         if self.truncated:
             parts.append(next((n for n in self.notes if n.startswith("cut short")),
                               "cut short"))
